@@ -1,0 +1,33 @@
+# bulletform: every target installs into .venv first if needed.
+PY      := .venv/bin/python
+STAMP   := .venv/.installed
+THREADS ?= 2
+
+.PHONY: install test lint train eval bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml constraints-cpu.txt
+	test -x $(PY) || python3 -m venv .venv
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c constraints-cpu.txt -e ".[dev,pettingzoo]"
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider tests
+
+lint: $(STAMP)
+	$(PY) -m ruff check bulletform tests
+	$(PY) -m ruff format --check bulletform tests
+
+train: $(STAMP)
+	$(PY) -m bulletform.train --config train/paper.toml --run-dir runs/paper-triangulation --resume-if-exists
+
+eval: $(STAMP)
+	$(PY) -m bulletform.evaluate --config evaluate/default.toml --out reports/default
+
+bench: $(STAMP)
+	$(PY) -m bulletform.bench --out bench/results.json
+
+clean:
+	rm -rf .venv build *.egg-info

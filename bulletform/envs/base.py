@@ -1,0 +1,179 @@
+"""Base environment: pybullet world, LIDAR observation, Gabriel-graph GSO, expert labels, info.
+
+Subclasses pick the :class:`~bulletform.tasks.Task` (target edges, landmarks, expert).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pybullet as p
+from gymnasium import spaces
+
+from bulletform.constants import (
+    DT_S,
+    FOOTPRINT_RADIUS_M,
+    MAX_WHEEL_SPEED_MPS,
+    MIN_START_SEPARATION_M,
+    START_RADIUS_M,
+)
+from bulletform.graph import gabriel_edges
+from bulletform.occupancy import MAP_SIZE
+from bulletform.sim.lidar import Lidar, LidarConfig
+from bulletform.sim.world import World
+from bulletform.tasks import Task
+
+
+def sample_start(rng: np.random.Generator, num: int, radius: float, min_sep: float,
+                 fixed: np.ndarray | None = None, max_tries: int = 100_000) -> np.ndarray:
+    """``num`` positions uniform in a disc of ``radius`` m, pairwise (and from ``fixed``) at least ``min_sep`` m apart."""
+    placed = [np.asarray(q, dtype=float) for q in (fixed if fixed is not None else [])]
+    out = []
+    tries = 0
+    while len(out) < num:
+        tries += 1
+        if tries > max_tries:
+            raise ValueError(f"cannot place {num} robots {min_sep} m apart in a {radius} m disc; "
+                             "increase start_radius")
+        r = radius * np.sqrt(rng.random())
+        a = 2 * np.pi * rng.random()
+        q = np.array([r * np.cos(a), r * np.sin(a)])
+        if all(np.linalg.norm(q - x) >= min_sep for x in placed):
+            placed.append(q)
+            out.append(q)
+    return np.array(out).reshape(num, 2)
+
+
+class FormationEnvBase(gym.Env):
+    """Common machinery; see :class:`~bulletform.envs.formation.FormationEnv` for the user's manual."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(self, task: Task, *, dt: float = DT_S, max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
+                 lidar: LidarConfig | dict | None = None, render_mode: str | None = None,
+                 observe: bool = True, start_radius: float = START_RADIUS_M, physics_hz: float = 240.0,
+                 render_size: int = 480):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if not (dt > 0 and max_wheel_speed > 0 and start_radius > 0):
+            raise ValueError("dt, max_wheel_speed and start_radius must be positive")
+        self.task = task
+        self.num_robots = n = task.num_robots
+        self.d_star = task.d_star
+        self.dt = dt  # seconds between control steps
+        self.max_wheel_speed = max_wheel_speed  # m/s at action 1.0
+        self.observe = observe  # False: skip the LIDAR (maps are all zero), e.g. for expert runs
+        self.start_radius = start_radius  # m, radius of the random-start disc
+        self.render_mode = render_mode
+        self.render_size = render_size  # pixels of the square rgb_array image
+        self.lidar = Lidar(LidarConfig.from_any(lidar))
+        self.landmark_mask = task.landmark_mask
+        self.expert = task.make_expert(max_wheel_speed)
+        self.world = World(dt, physics_hz)
+        self.observation_space = spaces.Dict({
+            "occupancy": spaces.Box(0, 1, (n, MAP_SIZE, MAP_SIZE), np.uint8),
+            "gso": spaces.Box(0.0, 1.0, (n, n), np.float32),
+        })
+        self.action_space = spaces.Box(-1.0, 1.0, (n, 2), np.float32)
+        self._zero_maps = np.zeros((n, MAP_SIZE, MAP_SIZE), dtype=np.uint8)
+        self._steps = 0
+        self._state = None
+
+    # ---- validation ---------------------------------------------------------------------
+    def _check_start(self, options: dict) -> tuple[np.ndarray | None, np.ndarray | None]:
+        unknown = set(options) - {"positions", "headings"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s): {sorted(unknown)}")
+        n = self.num_robots
+        pos = head = None
+        if "positions" in options:
+            pos = np.asarray(options["positions"], dtype=float)
+            if pos.shape != (n, 2):
+                raise ValueError(f"options['positions'] must have shape ({n}, 2), got {pos.shape}")
+            if not np.all(np.isfinite(pos)):
+                raise ValueError("options['positions'] contains NaN or inf")
+            d = np.linalg.norm(pos[:, None] - pos[None], axis=-1)
+            np.fill_diagonal(d, np.inf)
+            if np.min(d) < 2 * FOOTPRINT_RADIUS_M:
+                i, j = np.unravel_index(np.argmin(d), d.shape)
+                raise ValueError(f"options['positions']: robots {i} and {j} overlap "
+                                 f"({d[i, j]:.3f} m apart, need >= {2 * FOOTPRINT_RADIUS_M:.3f} m)")
+        if "headings" in options:
+            head = np.asarray(options["headings"], dtype=float)
+            if head.shape != (n,):
+                raise ValueError(f"options['headings'] must have shape ({n},), got {head.shape}")
+            if not np.all(np.isfinite(head)):
+                raise ValueError("options['headings'] contains NaN or inf")
+        return pos, head
+
+    def _check_action(self, action) -> np.ndarray:
+        a = np.asarray(action, dtype=np.float32)
+        if a.shape != (self.num_robots, 2):
+            raise ValueError(f"action must have shape ({self.num_robots}, 2), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("action contains NaN or inf")
+        a = np.clip(a, -1.0, 1.0)
+        a[self.landmark_mask] = 0.0
+        return a
+
+    # ---- gym API ------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        pos, head = self._check_start(options or {})
+        if pos is None:
+            mobile = sample_start(self.np_random, self.task.num_mobile, self.start_radius,
+                                  MIN_START_SEPARATION_M, fixed=self.task.landmarks)
+            pos = np.concatenate([mobile, self.task.landmarks])
+        if head is None:
+            head = self.np_random.uniform(0.0, 2 * np.pi, self.num_robots)
+        if self.world.client is None:
+            raise RuntimeError("environment is closed")
+        self.world.build(pos, head, self.landmark_mask)
+        self.expert.reset()
+        self._steps = 0
+        return self._observe()
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("call reset() before step()")
+        a = self._check_action(action)
+        self.world.set_wheel_speeds(a * self.max_wheel_speed)
+        self.world.step()
+        self._steps += 1
+        obs, info = self._observe()
+        return obs, -info["formation_error"], False, False, info
+
+    def _observe(self):
+        pos, head = self.world.poses()
+        edges = gabriel_edges(pos)
+        gso = np.zeros((self.num_robots, self.num_robots), dtype=np.float32)
+        gso[edges[:, 0], edges[:, 1]] = 1.0
+        gso[edges[:, 1], edges[:, 0]] = 1.0
+        error = self.task.formation_error(pos)
+        expert = self.expert(pos, head, self.landmark_mask, error)
+        if self.observe:
+            maps = self.lidar.occupancy_maps(self.world.client, pos, head, self.np_random, self.world.ground)
+        else:
+            maps = self._zero_maps.copy()
+        self._state = (pos, head, edges)
+        info = {
+            "positions": pos,
+            "headings": head,
+            "expert_action": expert,
+            "formation_error": error,
+            "time": self._steps * self.dt,
+            "landmark_mask": self.landmark_mask.copy(),
+            "edges": edges,
+        }
+        return {"occupancy": maps, "gso": gso}, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from bulletform.sim.render import top_down_image
+
+        pos, _, edges = self._state
+        return top_down_image(self.world.client, pos, edges, self.render_size)
+
+    def close(self):
+        self.world.close()

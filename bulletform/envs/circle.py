@@ -1,0 +1,25 @@
+"""``bulletform/CircleFormation-v0``: 6 mobile robots in a regular hexagon around a landmark."""
+
+from __future__ import annotations
+
+from bulletform.constants import D_STAR_M, DT_S, MAX_WHEEL_SPEED_MPS, START_RADIUS_M
+from bulletform.envs.base import FormationEnvBase
+from bulletform.tasks import Circle
+
+
+class CircleFormationEnv(FormationEnvBase):
+    """Circle formation (paper section 4.6, eq. 9 with K_l = 10, K_c = 1).
+
+    Robots 0..5 are mobile, robot 6 is a stationary landmark at the origin. Target: a regular
+    hexagon of radius ``d_star`` (2 m) around it; ``formation_error`` is the mean over the six
+    radial distances (target d*) and the six consecutive chords by angle (target d*), over d*.
+    Spaces, start, info and arguments as in :class:`~bulletform.envs.formation.FormationEnv`.
+    """
+
+    def __init__(self, d_star: float = D_STAR_M, dt: float = DT_S, max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
+                 lidar=None, render_mode: str | None = None, observe: bool = True,
+                 start_radius: float = START_RADIUS_M, physics_hz: float = 240.0, render_size: int = 480,
+                 num_mobile: int = 6):
+        super().__init__(Circle(num_mobile, d_star), dt=dt, max_wheel_speed=max_wheel_speed, lidar=lidar,
+                         render_mode=render_mode, observe=observe, start_radius=start_radius,
+                         physics_hz=physics_hz, render_size=render_size)

@@ -1,0 +1,78 @@
+"""``bulletform/Formation-v0``: triangulation formation of N P3-DX robots (paper section 2)."""
+
+from __future__ import annotations
+
+import numbers
+
+from bulletform.constants import D_STAR_M, DT_S, MAX_WHEEL_SPEED_MPS, START_RADIUS_M
+from bulletform.envs.base import FormationEnvBase
+from bulletform.tasks import Triangulation
+
+
+class FormationEnv(FormationEnvBase):
+    """Triangulation formation: every Gabriel-graph edge at ``d_star`` metres.
+
+    ## Description
+    ``num_robots`` differential-drive robots (Pioneer P3-DX shape, ``urdf/p3dx.urdf``) in a
+    pybullet DIRECT world, each carrying an emulated Velodyne VLP-16. Robots communicate over
+    the Gabriel graph of their true positions.
+
+    ## Action Space
+    ``Box(-1, 1, (N, 2), float32)``: normalised wheel speeds ``[u_L, u_R]``; 1 = ``max_wheel_speed``
+    m/s. Wrong shape, NaN or inf raise ``ValueError``; finite values outside [-1, 1] are clipped.
+
+    ## Observation Space
+    ``Dict``:
+
+    | key | dtype, shape | meaning |
+    |---|---|---|
+    | ``occupancy`` | uint8 (N, 100, 100) | robot i's egocentric map from its own LIDAR: cell [a, b] covers body x in [(a-50)/10, (a-49)/10) m (forward), y in [(b-50)/10, (b-49)/10) m (left); 1 = occupied |
+    | ``gso`` | float32 (N, N) | graph shift operator: 0/1 Gabriel adjacency, symmetric, zero diagonal |
+
+    ## Rewards
+    ``-formation_error`` where ``formation_error = E_g / d*`` (mean over Gabriel edges of
+    ``| |p_i - p_j| - d* |``, divided by d*).
+
+    ## Starting State
+    Positions uniform in a disc of ``start_radius`` m (5 m, the paper's), at least 0.65 m apart;
+    headings uniform in [0, 2π). ``reset(options={"positions": (N, 2), "headings": (N,)})``
+    overrides either.
+
+    ## Episode End
+    Never terminates; truncation by ``max_episode_steps`` (1200 = 60 s when made with ``gymnasium.make``).
+
+    ## Info
+    ``positions (N, 2)`` m, ``headings (N,)`` rad, ``expert_action (N, 2)``, ``formation_error``,
+    ``time`` s, ``landmark_mask (N,)``, ``edges (E, 2)`` (Gabriel edges, i < j).
+
+    ## Arguments
+    ``num_robots`` (5, any integer >= 2), ``d_star`` (2.0 m), ``dt`` (0.05 s), ``max_wheel_speed``
+    (1.2 m/s), ``lidar`` (:class:`~bulletform.sim.lidar.LidarConfig` or dict), ``render_mode``
+    (None or "rgb_array"), ``observe`` (True; False skips the LIDAR and returns empty maps),
+    ``start_radius`` (5.0 m), ``physics_hz`` (240), ``render_size`` (480 px).
+    Unknown keywords raise ``TypeError``.
+
+    ## Version History
+    * v0: initial version.
+
+    ## Example
+    >>> import gymnasium as gym, bulletform
+    >>> env = gym.make("bulletform/Formation-v0", num_robots=6)
+    >>> obs, info = env.reset(seed=0)
+    >>> obs["occupancy"].shape, obs["gso"].shape
+    ((6, 100, 100), (6, 6))
+    >>> obs, reward, terminated, truncated, info = env.step(info["expert_action"])
+    >>> env.close()
+    """
+
+    def __init__(self, num_robots: int = 5, d_star: float = D_STAR_M, dt: float = DT_S,
+                 max_wheel_speed: float = MAX_WHEEL_SPEED_MPS, lidar=None, render_mode: str | None = None,
+                 observe: bool = True, start_radius: float = START_RADIUS_M, physics_hz: float = 240.0,
+                 render_size: int = 480):
+        if isinstance(num_robots, bool) or not isinstance(num_robots, numbers.Integral) or num_robots < 2:
+            raise ValueError(f"num_robots must be an integer >= 2, got {num_robots!r}")
+        if not d_star > 0:
+            raise ValueError(f"d_star must be positive, got {d_star!r}")
+        super().__init__(Triangulation(int(num_robots), d_star), dt=dt, max_wheel_speed=max_wheel_speed,
+                         lidar=lidar, render_mode=render_mode, observe=observe, start_radius=start_radius,
+                         physics_hz=physics_hz, render_size=render_size)

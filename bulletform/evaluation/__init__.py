@@ -1,0 +1,1 @@
+"""Closed-loop rollouts, the evaluation protocol, and the paper-style report."""

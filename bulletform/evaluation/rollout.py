@@ -1,0 +1,59 @@
+"""One closed-loop trial: an env, a controller (expert or learned policy), a seed, a duration."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bulletform.metrics import summarize
+from bulletform.recording import EpisodeRecorder
+
+
+def make_env(task: str, num_robots: int | None = None, observe: bool = True, **kwargs):
+    """Construct the task's environment class directly (no wrappers; truncation is the caller's)."""
+    from bulletform.envs import CircleFormationEnv, FormationEnv, LineFormationEnv
+
+    if task == "triangulation":
+        return FormationEnv(num_robots=5 if num_robots is None else num_robots, observe=observe, **kwargs)
+    if num_robots is not None and task == "line" and num_robots != 7:
+        raise ValueError("the line task has a fixed team of 5 mobile + 2 landmark robots")
+    if num_robots is not None and task == "circle" and num_robots != 7:
+        raise ValueError("the circle task has a fixed team of 6 mobile + 1 landmark robots")
+    if task == "line":
+        return LineFormationEnv(observe=observe, **kwargs)
+    if task == "circle":
+        return CircleFormationEnv(observe=observe, **kwargs)
+    raise ValueError(f"unknown task {task!r}; choose triangulation, line or circle")
+
+
+def run_trial(task: str, controller, num_robots: int | None, seed: int, duration_s: float,
+              record: bool = False, env_kwargs: dict | None = None) -> dict:
+    """Run one episode. ``controller`` is ``"expert"`` or an object with ``act(obs) -> (N, 2)``.
+
+    Returns the metrics of :func:`bulletform.metrics.summarize` plus ``seed``, ``num_robots``,
+    ``final_error`` and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
+    """
+    expert = isinstance(controller, str) and controller == "expert"
+    env = make_env(task, num_robots, observe=not expert, **(env_kwargs or {}))
+    try:
+        obs, info = env.reset(seed=int(seed))
+        steps = int(round(duration_s / env.dt))
+        times, errors = [info["time"]], [info["formation_error"]]
+        rec = EpisodeRecorder(task, env.d_star, env.dt, info["landmark_mask"]) if record else None
+        for _ in range(steps):
+            action = info["expert_action"] if expert else controller.act(obs)
+            if rec is not None:
+                rec.add(info["time"], info["positions"], info["headings"], action, info["formation_error"],
+                        info["edges"])
+            obs, _, _, _, info = env.step(action)
+            times.append(info["time"])
+            errors.append(info["formation_error"])
+        if rec is not None:
+            rec.add(info["time"], info["positions"], info["headings"], np.zeros_like(action),
+                    info["formation_error"], info["edges"])
+        out = summarize(np.array(times), np.array(errors))
+        out.update(seed=int(seed), num_robots=env.num_robots, final_error=float(errors[-1]))
+        if rec is not None:
+            out["record"] = rec.finish()
+        return out
+    finally:
+        env.close()

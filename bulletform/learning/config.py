@@ -1,0 +1,145 @@
+"""Training configuration: a frozen dataclass whose field docs are the ``--set`` help; TOML maps onto it."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import get_type_hints
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    task: str = "triangulation"
+    """triangulation, line or circle"""
+    num_robots: int = 5
+    """team size for triangulation (line and circle have fixed teams of 7)"""
+    episodes: int = 200
+    """E, DAgger episodes (paper: 200)"""
+    max_episode_s: float = 200.0
+    """longest data-collection period of an episode, seconds (paper: 200)"""
+    sample_every_s: float = 0.05
+    """a data sample every this many seconds (paper: 0.05 = every control step)"""
+    early_stop_error: float = 0.05
+    """end an episode once the 20 s trailing mean of E_g/d* is below this (paper: 5 %)"""
+    beta_decay: float = 0.9
+    """beta = beta_decay ** floor(e / beta_every) (paper: 0.9)"""
+    beta_every: int = 50
+    """episodes between beta decays (paper: 50)"""
+    lr: float = 1e-4
+    """RMSprop learning rate (paper: 1e-4)"""
+    batch_size: int = 16
+    """mini-batch B in robot samples (paper: 16); drawn as ceil(B / mobile robots) whole-team snapshots"""
+    updates_per_episode: int = 200
+    """K, gradient steps after each episode (not given by the paper)"""
+    seed: int = 0
+    """seeds the starts, the beta coin flips, the mini-batches and the initial weights"""
+    threads: int = 2
+    """torch CPU threads"""
+    bf16: bool = True
+    """bfloat16 autocast for the CNN in training and in the learner's rollouts (CPU with AMX/AVX-512 bf16)"""
+    eval_every: int = 10
+    """evaluate the policy every this many episodes (0 = only at the end)"""
+    eval_trials: int = 2
+    """random starts per evaluated team size"""
+    eval_duration_s: float = 40.0
+    """length of each evaluation trial, seconds"""
+    eval_other_num_robots: int = 7
+    """a team size not trained on, evaluated beside the training size (triangulation only)"""
+    image_every: int = 10
+    """log a few occupancy maps every this many episodes"""
+    lidar_noise_std_m: float = 0.03
+    """LIDAR range noise during training, metres"""
+    extra: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def __post_init__(self):
+        checks = {
+            "task": self.task in ("triangulation", "line", "circle"),
+            "num_robots": self.num_robots >= 2,
+            "episodes": self.episodes >= 1,
+            "max_episode_s": self.max_episode_s > 0,
+            "sample_every_s": self.sample_every_s > 0,
+            "beta_decay": 0.0 <= self.beta_decay <= 1.0,
+            "beta_every": self.beta_every >= 1,
+            "lr": self.lr > 0,
+            "batch_size": self.batch_size >= 1,
+            "updates_per_episode": self.updates_per_episode >= 0,
+            "threads": self.threads >= 1,
+            "eval_every": self.eval_every >= 0,
+            "eval_trials": self.eval_trials >= 0,
+            "eval_duration_s": self.eval_duration_s > 0,
+            "eval_other_num_robots": self.eval_other_num_robots >= 2,
+            "image_every": self.image_every >= 0,
+            "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
+        }
+        bad = [k for k, ok in checks.items() if not ok]
+        if bad:
+            raise ValueError(f"impossible value for {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}")
+
+    def beta(self, episode: int) -> float:
+        """Probability of following the expert in episode ``episode`` (1-based), paper sec. 4.4."""
+        return self.beta_decay ** (episode // self.beta_every)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d.pop("extra")
+        return d
+
+    @classmethod
+    def field_docs(cls) -> dict[str, str]:
+        import ast
+        import inspect
+
+        src = ast.parse(inspect.getsource(cls))
+        body = src.body[0].body
+        docs = {}
+        for a, b in zip(body, body[1:], strict=False):
+            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+                docs[a.target.id] = b.value.value
+        return docs
+
+
+def _coerce(name: str, value, typ):
+    if typ is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("true", "false", "1", "0"):
+            return value.lower() in ("true", "1")
+    elif typ is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lstrip("-").isdigit():
+            return int(value)
+    elif typ is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                pass
+    elif typ is str and isinstance(value, str):
+        return value
+    raise ValueError(f"config key {name!r}: expected {typ.__name__}, got {value!r}")
+
+
+def make_config(values: dict) -> TrainConfig:
+    """Build a :class:`TrainConfig`, rejecting unknown keys and wrong types by name."""
+    hints = get_type_hints(TrainConfig)
+    known = {f.name for f in fields(TrainConfig)} - {"extra"}
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"unknown config key(s): {', '.join(unknown)}")
+    return TrainConfig(**{k: _coerce(k, v, hints[k]) for k, v in values.items()})
+
+
+def load_config(path: str | Path, overrides: list[str] | None = None) -> TrainConfig:
+    """Read a TOML file (flat keys) and apply ``key=value`` overrides."""
+    with open(path, "rb") as fh:
+        values = tomllib.load(fh)
+    for item in overrides or []:
+        if "=" not in item:
+            raise ValueError(f"--set expects key=value, got {item!r}")
+        k, v = item.split("=", 1)
+        values[k.strip()] = v.strip()
+    return make_config(values)

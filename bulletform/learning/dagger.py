@@ -1,0 +1,247 @@
+"""DAgger (paper Algorithm 1): collect with the β-mixed policy, aggregate expert labels, fit by MSE.
+
+Everything random in episode ``e`` is seeded from ``(seed, e)``, and a checkpoint is written
+atomically after every episode (weights, optimiser, episode, data-set record count, history), so
+``--resume`` reproduces an uninterrupted run exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import time
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from bulletform.evaluation.rollout import make_env, run_trial
+from bulletform.learning.config import TrainConfig
+from bulletform.learning.dataset import TeamDataset
+from bulletform.policy.checkpoint import Policy, atomic_torch_save, save_policy
+from bulletform.policy.model import FormationPolicy, gso_to_edge_index
+
+CHECKPOINT = "checkpoint.pt"
+POLICY = "policy.pt"
+TRAIN_FORMAT = "bulletform-train"
+
+
+def _episode_seed(seed: int, episode: int) -> int:
+    return (seed * 1_000_003 + episode) % (2**31)
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM; the trainer finishes the current episode's checkpoint and stops."""
+
+    def __init__(self):
+        self.set = False
+
+    def __call__(self, signum, frame):
+        self.set = True
+
+
+class DaggerTrainer:
+    def __init__(self, config: TrainConfig, run_dir: str | Path, resume: bool = False):
+        self.cfg = config
+        self.run_dir = Path(run_dir)
+        torch.set_num_threads(config.threads)
+        self.env = make_env(config.task, config.num_robots if config.task == "triangulation" else None,
+                            lidar={"noise_std_m": config.lidar_noise_std_m})
+        self.n = self.env.num_robots
+        self.mobile = ~self.env.landmark_mask
+        torch.manual_seed(config.seed)
+        self.model = FormationPolicy()
+        self.optim = torch.optim.RMSprop(self.model.parameters(), lr=config.lr)
+        self.episode = 0
+        self.history: list[dict] = []
+        ckpt_path = self.run_dir / CHECKPOINT
+        if resume:
+            self._load(ckpt_path)
+        else:
+            if self.run_dir.exists() and any(self.run_dir.iterdir()):
+                raise FileExistsError(f"{self.run_dir} already holds a run; use --resume or another --run-dir")
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+        self.data = TeamDataset(self.run_dir / "dataset", self.n, self.env.landmark_mask)
+        if resume:
+            self.data.truncate(self._resume_count)
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(str(self.run_dir))
+        if not resume:
+            rows = "\n".join(f"|{k}|{v}|" for k, v in config.to_dict().items())
+            self.writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")
+
+    # ---- checkpoints --------------------------------------------------------------------
+    def _load(self, path: Path) -> None:
+        if not path.is_file():
+            raise FileNotFoundError(f"--resume: no checkpoint at {path}")
+        try:
+            data = torch.load(path, map_location="cpu", weights_only=True)
+            if data.get("format") != TRAIN_FORMAT:
+                raise ValueError("wrong format")
+        except Exception as exc:  # noqa: BLE001
+            raise ValueError(f"--resume: {path} is corrupt or not a training checkpoint ({exc})") from exc
+        saved = data["train_config"]
+        if saved != self.cfg.to_dict():
+            diff = {k: (saved.get(k), v) for k, v in self.cfg.to_dict().items() if saved.get(k) != v}
+            allowed = {"episodes", "threads", "eval_every", "eval_trials", "image_every"}
+            if set(diff) - allowed:
+                raise ValueError(f"--resume: config differs from the run's in {sorted(set(diff) - allowed)}")
+        self.model.load_state_dict(data["policy"])
+        self.optim.load_state_dict(data["optimizer"])
+        self.episode = int(data["episode"])
+        self.history = json.loads(data["history"])
+        self._resume_count = int(data["dataset_count"])
+
+    def _save(self) -> None:
+        count = self.data.flush()
+        atomic_torch_save({"format": TRAIN_FORMAT, "version": 1, "policy": self.model.state_dict(),
+                           "optimizer": self.optim.state_dict(), "episode": self.episode,
+                           "dataset_count": count, "train_config": self.cfg.to_dict(),
+                           "history": json.dumps(self.history)}, self.run_dir / CHECKPOINT)
+        save_policy(self.run_dir / POLICY, self.model, self.metadata())
+
+    def metadata(self) -> dict:
+        from bulletform import __version__
+
+        return {"task": self.cfg.task, "trained_num_robots": self.n, "episodes": self.episode,
+                "train_config": self.cfg.to_dict(), "code_version": __version__,
+                "history": self.history[-1] if self.history else None}
+
+    # ---- Algorithm 1 ------------------------------------------------------------------
+    def _learner_actions(self, obs) -> np.ndarray:
+        self.model.eval()
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.bf16):
+            out = self.model(self.model.maps_tensor(obs["occupancy"]), gso_to_edge_index(obs["gso"]))
+        return out.float().numpy()
+
+    def collect(self, episode: int, rng: np.random.Generator) -> dict:
+        cfg = self.cfg
+        beta = cfg.beta(episode)
+        obs, info = self.env.reset(seed=_episode_seed(cfg.seed, episode))
+        steps = int(round(cfg.max_episode_s / self.env.dt))
+        stride = max(1, int(round(cfg.sample_every_s / self.env.dt)))
+        window = deque()
+        wsum = 0.0
+        start_count = self.data.count
+        learner_share = []
+        t = 0.0
+        for k in range(steps):
+            expert = info["expert_action"]
+            if k % stride == 0:
+                self.data.append(obs["occupancy"], obs["gso"], expert)
+            follow_expert = rng.random(self.n) < beta
+            if not follow_expert.all():
+                action = np.where(follow_expert[:, None], expert, self._learner_actions(obs))
+            else:
+                action = expert
+            learner_share.append(1.0 - follow_expert[self.mobile].mean())
+            obs, _, _, _, info = self.env.step(action)
+            t, e = info["time"], info["formation_error"]
+            window.append((t, e))
+            wsum += e
+            while window[0][0] < t - 20.0 - 1e-9:
+                wsum -= window.popleft()[1]
+            if wsum / len(window) < cfg.early_stop_error:
+                break
+        return {"beta": beta, "length_s": t, "formation_error": wsum / len(window),
+                "samples": self.data.count - start_count, "learner_share": float(np.mean(learner_share)),
+                "last_obs": obs}
+
+    def update(self, rng: np.random.Generator) -> float:
+        cfg = self.cfg
+        teams = max(1, math.ceil(cfg.batch_size / int(self.mobile.sum())))
+        self.model.train()
+        losses = []
+        mobile = torch.from_numpy(np.tile(self.mobile, teams))
+        for _ in range(cfg.updates_per_episode):
+            idx = np.sort(rng.integers(0, self.data.count, teams))
+            maps, gso, act = self.data.get(idx)
+            x = torch.from_numpy(maps.reshape(-1, 1, *maps.shape[2:]).astype(np.float32))
+            edge_index = torch.cat([gso_to_edge_index(s, b * self.n) for b, s in enumerate(gso)], dim=1)
+            target = torch.from_numpy(act.reshape(-1, 2))
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
+                pred = self.model(x, edge_index)
+            loss = F.mse_loss(pred.float()[mobile], target[mobile])  # eq. (4) up to the constant 1/2
+            self.optim.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optim.step()
+            losses.append(loss.item())
+        return float(np.mean(losses)) if losses else float("nan")
+
+    def evaluate(self, episode: int) -> dict:
+        cfg = self.cfg
+        policy = Policy(self.model.eval(), {"task": cfg.task})
+        sizes = [self.n] + ([cfg.eval_other_num_robots] if cfg.task == "triangulation" else [])
+        out = {}
+        for n in sizes:
+            trials = [run_trial(cfg.task, policy, n if cfg.task == "triangulation" else None,
+                                seed=10_000_000 + s, duration_s=cfg.eval_duration_s)
+                      for s in range(cfg.eval_trials)]
+            out[n] = {"success_10": float(np.mean([t["success_10"] for t in trials])),
+                      "formation_error": float(np.median([t["group_error"] for t in trials]))}
+            self.writer.add_scalar(f"eval/success_10_N{n}", out[n]["success_10"], episode)
+            self.writer.add_scalar(f"eval/formation_error_N{n}", out[n]["formation_error"], episode)
+        return out
+
+    def train(self) -> dict:
+        cfg = self.cfg
+        stop = _StopFlag()
+        old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+        t0 = time.time()
+        bar = tqdm(total=cfg.episodes, initial=self.episode, desc=f"DAgger {cfg.task}", unit="ep")
+        try:
+            while self.episode < cfg.episodes and not stop.set:
+                e = self.episode + 1
+                rng = np.random.default_rng([cfg.seed, e])
+                torch.manual_seed(_episode_seed(cfg.seed, e))
+                tc = time.time()
+                stats = self.collect(e, rng)
+                collect_s = time.time() - tc
+                tu = time.time()
+                loss = self.update(rng) if self.data.count else float("nan")
+                update_s = time.time() - tu
+                self.episode = e
+                row = {k: v for k, v in stats.items() if k != "last_obs"}
+                row.update(episode=e, loss=loss, collect_s=collect_s, update_s=update_s,
+                           dataset_size=self.data.count)
+                w = self.writer
+                w.add_scalar("losses/mse", loss, e)
+                w.add_scalar("charts/beta", stats["beta"], e)
+                w.add_scalar("charts/episode_formation_error", stats["formation_error"], e)
+                w.add_scalar("charts/episode_length_s", stats["length_s"], e)
+                w.add_scalar("charts/dataset_size", self.data.count, e)
+                w.add_scalar("charts/dataset_mb", self.data.size_bytes() / 2**20, e)
+                w.add_scalar("charts/samples_per_s", stats["samples"] / max(collect_s, 1e-9), e)
+                w.add_scalar("charts/updates_per_s", cfg.updates_per_episode / max(update_s, 1e-9), e)
+                w.add_scalar("charts/learner_share", stats["learner_share"], e)
+                if cfg.image_every and e % cfg.image_every == 0:
+                    maps = stats["last_obs"]["occupancy"][:4, None].astype(np.float32)
+                    w.add_images("maps/occupancy", maps, e)
+                if (cfg.eval_every and e % cfg.eval_every == 0) or e == cfg.episodes:
+                    if cfg.eval_trials:
+                        row["eval"] = {str(k): v for k, v in self.evaluate(e).items()}
+                self.history.append(row)
+                self._save()
+                w.flush()
+                bar.set_postfix(beta=f"{stats['beta']:.2f}", loss=f"{loss:.4f}", err=f"{stats['formation_error']:.3f}")
+                bar.update(1)
+        finally:
+            bar.close()
+            for s, h in old.items():
+                signal.signal(s, h)
+        summary = {"episodes": self.episode, "wall_s_this_session": time.time() - t0,
+                   "dataset_records": self.data.count, "dataset_mb": self.data.size_bytes() / 2**20,
+                   "final_loss": self.history[-1]["loss"] if self.history else None,
+                   "interrupted": stop.set}
+        return summary
+
+    def close(self) -> None:
+        self.writer.close()
+        self.data.close()
+        self.env.close()

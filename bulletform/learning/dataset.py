@@ -1,0 +1,93 @@
+"""The aggregated DAgger data set D on disk: whole-team snapshots ``(o(t), S(t), u*(t))``.
+
+Each record holds the team's N occupancy maps bit-packed (N * 1250 bytes for 100x100), the GSO
+bit-packed and the expert actions as float32. Records are appended to flat files; only a
+record count in the training checkpoint makes them part of the data set, so a run killed
+mid-episode loses at most that episode and ``truncate()`` on resume drops the partial tail.
+RAM use does not grow with the data set (reads go through ``np.memmap``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from bulletform.occupancy import MAP_SIZE
+
+
+class TeamDataset:
+    def __init__(self, root: str | Path, num_robots: int, landmark_mask: np.ndarray):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.n = num_robots
+        self.landmark_mask = np.asarray(landmark_mask, dtype=bool)
+        self.map_bytes = num_robots * MAP_SIZE * MAP_SIZE // 8
+        self.gso_bytes = (num_robots * num_robots + 7) // 8
+        self.act_floats = num_robots * 2
+        meta = {"num_robots": num_robots, "map_size": MAP_SIZE, "landmark_mask": self.landmark_mask.tolist()}
+        meta_path = self.root / "meta.json"
+        if meta_path.exists():
+            old = json.loads(meta_path.read_text())
+            if old != meta:
+                raise ValueError(f"{self.root}: data set of another shape ({old}), expected {meta}")
+        else:
+            meta_path.write_text(json.dumps(meta))
+        self._files = {k: open(self.root / f"{k}.bin", "ab") for k in ("maps", "gso", "actions")}
+        self.count = os.path.getsize(self.root / "maps.bin") // self.map_bytes
+        self._mm = None
+
+    def append(self, maps: np.ndarray, gso: np.ndarray, actions: np.ndarray) -> None:
+        self._files["maps"].write(np.packbits(maps.astype(bool)).tobytes())
+        self._files["gso"].write(np.packbits(gso > 0.5).tobytes())
+        self._files["actions"].write(np.asarray(actions, dtype=np.float32).tobytes())
+        self.count += 1
+        self._mm = None
+
+    def flush(self) -> int:
+        """Make every appended record durable; returns the record count."""
+        for f in self._files.values():
+            f.flush()
+            os.fsync(f.fileno())
+        return self.count
+
+    def truncate(self, count: int) -> None:
+        """Drop records beyond ``count`` (a partial episode of an interrupted run)."""
+        if count > self.count:
+            raise ValueError(f"{self.root}: data set has {self.count} records, checkpoint expects {count}")
+        self.flush()
+        for k, size in (("maps", self.map_bytes), ("gso", self.gso_bytes), ("actions", self.act_floats * 4)):
+            self._files[k].close()
+            os.truncate(self.root / f"{k}.bin", count * size)
+            self._files[k] = open(self.root / f"{k}.bin", "ab")
+        self.count = count
+        self._mm = None
+
+    def _memmaps(self):
+        if self._mm is None:
+            self.flush()
+            c = self.count
+            self._mm = (
+                np.memmap(self.root / "maps.bin", np.uint8, "r", shape=(c, self.map_bytes)),
+                np.memmap(self.root / "gso.bin", np.uint8, "r", shape=(c, self.gso_bytes)),
+                np.memmap(self.root / "actions.bin", np.float32, "r", shape=(c, self.n, 2)),
+            )
+        return self._mm
+
+    def get(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Records ``idx`` → maps ``uint8 (B, N, 100, 100)``, gso ``(B, N, N)``, actions ``(B, N, 2)``."""
+        maps, gso, act = self._memmaps()
+        idx = np.asarray(idx)
+        m = np.unpackbits(maps[idx], axis=1).reshape(len(idx), self.n, MAP_SIZE, MAP_SIZE)
+        s = np.unpackbits(gso[idx], axis=1)[:, : self.n * self.n].reshape(len(idx), self.n, self.n)
+        return m, s.astype(np.float32), np.array(act[idx])
+
+    def size_bytes(self) -> int:
+        return self.count * (self.map_bytes + self.gso_bytes + self.act_floats * 4)
+
+    def close(self) -> None:
+        for f in self._files.values():
+            f.close()
+        self._mm = None

@@ -1,0 +1,42 @@
+"""Egocentric occupancy maps from LIDAR points (DESIGN.md "Observation").
+
+Cell ``[i, j]`` covers body-frame ``x in [(i-50)*0.1, (i-49)*0.1)`` m (forward) and
+``y in [(j-50)*0.1, (j-49)*0.1)`` m (left): 10 m x 10 m centred on the robot. Pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAP_SIZE = 100  # cells per side
+RESOLUTION_M = 0.1  # cell edge length
+
+
+def world_to_body(points_xy: np.ndarray, position: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Rotate/translate world points ``(..., M, 2)`` into the body frame of a robot at ``position`` (..., 2)."""
+    d = np.asarray(points_xy, dtype=float) - np.asarray(position, dtype=float)[..., None, :]
+    c = np.cos(heading)[..., None]
+    s = np.sin(heading)[..., None]
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], axis=-1)
+
+
+def cell_indices(points_body: np.ndarray, size: int = MAP_SIZE, resolution: float = RESOLUTION_M):
+    """Cell indices ``(i, j)`` of body-frame points ``(M, 2)`` and a mask of those inside the map."""
+    idx = np.floor(np.asarray(points_body, dtype=float) / resolution).astype(np.int64) + size // 2
+    inside = np.all((idx >= 0) & (idx < size), axis=-1)
+    return idx[:, 0], idx[:, 1], inside
+
+
+def occupancy_maps(
+    points_body: np.ndarray,
+    robot_index: np.ndarray,
+    num_robots: int,
+    size: int = MAP_SIZE,
+    resolution: float = RESOLUTION_M,
+) -> np.ndarray:
+    """Rasterise body-frame points ``(M, 2)``, each owned by ``robot_index (M,)``, into ``uint8 (N, size, size)``."""
+    maps = np.zeros((num_robots, size, size), dtype=np.uint8)
+    if len(points_body):
+        i, j, inside = cell_indices(points_body, size, resolution)
+        maps[np.asarray(robot_index)[inside], i[inside], j[inside]] = 1
+    return maps

@@ -1,0 +1,128 @@
+"""Checkpoint format and ``load_policy``. Files are read with ``torch.load(weights_only=True)``: no code runs.
+
+A policy file is a dict ``{"format": "bulletform-policy", "version": 1, "config": {...},
+"state_dict": {...}, "metadata": {...}}`` with only tensors, numbers, strings, lists and dicts.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bulletform.policy.model import FormationPolicy, PolicyConfig
+
+FORMAT = "bulletform-policy"
+VERSION = 1
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+SHIPPED = ("triangulation", "line", "circle")
+
+
+def atomic_torch_save(obj, path: str | Path) -> None:
+    """Write ``obj`` to a temporary file beside ``path`` and rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_policy(path: str | Path, model: FormationPolicy, metadata: dict | None = None) -> None:
+    meta = json.loads(json.dumps(metadata or {}))  # plain JSON types only
+    atomic_torch_save({"format": FORMAT, "version": VERSION, "config": model.config.to_dict(),
+                       "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+                       "metadata": meta}, path)
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    """Load a checkpoint dict safely; ``ValueError`` for pickled code, garbage or a wrong format."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no checkpoint at {path}")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        raise ValueError(f"{path}: refused: it holds pickled objects other than tensors ({exc})") from exc
+    except Exception as exc:  # noqa: BLE001 - any other failure means "not a checkpoint"
+        raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a bulletform policy checkpoint")
+    if data.get("version") != VERSION:
+        raise ValueError(f"{path}: checkpoint version {data.get('version')}, expected {VERSION}")
+    return data
+
+
+def model_from_checkpoint(data: dict, source: str = "checkpoint") -> FormationPolicy:
+    try:
+        config = PolicyConfig(**data["config"])
+    except TypeError as exc:
+        raise ValueError(f"{source}: unknown architecture config {data['config']} ({exc})") from exc
+    model = FormationPolicy(config)
+    expected = model.state_dict()
+    got = data["state_dict"]
+    missing = sorted(set(expected) - set(got))
+    unexpected = sorted(set(got) - set(expected))
+    shapes = [f"{k}: {tuple(got[k].shape)} vs {tuple(v.shape)}" for k, v in expected.items()
+              if k in got and tuple(got[k].shape) != tuple(v.shape)]
+    if missing or unexpected or shapes:
+        raise ValueError(f"{source}: architecture mismatch: missing {missing[:5]}, unexpected {unexpected[:5]}, "
+                         f"shape mismatch {shapes[:5]}")
+    model.load_state_dict(got)
+    return model.eval()
+
+
+class Policy:
+    """A loaded policy: ``act(obs, decentralized=False) -> float32 (N, 2)``."""
+
+    def __init__(self, model: FormationPolicy, metadata: dict | None = None, fast: bool = False):
+        self.model = model.eval()
+        self.metadata = metadata or {}
+        self.task = self.metadata.get("task")
+        self._fast = None
+        if fast:
+            from bulletform.policy.fast import FastPolicy
+
+            self._fast = FastPolicy(self.model)
+
+    def act(self, obs: dict, decentralized: bool = False) -> np.ndarray:
+        occ, gso = obs["occupancy"], obs["gso"]
+        if decentralized:
+            return self.model.act_decentralized(occ, gso)
+        if self._fast is not None:
+            return self._fast.act(occ, gso)
+        return self.model.act_batched(occ, gso)
+
+    __call__ = act
+
+
+def resolve(name_or_path: str | Path) -> Path:
+    if str(name_or_path) in SHIPPED:
+        path = WEIGHTS_DIR / f"{name_or_path}.pt"
+        if not path.is_file():
+            raise FileNotFoundError(f"shipped policy {name_or_path!r} is not trained yet (no {path})")
+        return path
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"unknown policy {str(name_or_path)!r}: not a file, and the shipped names are "
+                                f"{', '.join(SHIPPED)}")
+    return path
+
+
+def load_policy(name_or_path: str | Path, fast: bool = False) -> Policy:
+    """A shipped name (``"triangulation"``, ``"line"``, ``"circle"``) or a policy file path → :class:`Policy`.
+
+    Training writes ``policy.pt`` in this format beside its resumable ``checkpoint.pt``.
+    """
+    path = resolve(name_or_path)
+    data = read_checkpoint(path)
+    return Policy(model_from_checkpoint(data, str(path)), data.get("metadata", {}), fast=fast)

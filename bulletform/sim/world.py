@@ -1,0 +1,86 @@
+"""A pybullet DIRECT world: ground plane plus N P3-DX robots with velocity-driven wheels.
+
+One client per World; every call passes ``physicsClientId``. Physics runs at ``physics_hz``
+with ``round(physics_hz * dt)`` substeps per control period.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+
+from bulletform.constants import WHEEL_RADIUS_M
+
+URDF_DIR = Path(__file__).resolve().parent.parent / "data" / "urdf"
+ROBOT_URDF = URDF_DIR / "p3dx.urdf"
+LEFT_WHEEL, RIGHT_WHEEL = 0, 1  # joint indices in p3dx.urdf
+WHEEL_MAX_TORQUE_NM = 40.0  # motor torque limit; strong enough to track commands within a substep or two
+
+
+class World:
+    """Owns one pybullet client. ``build()`` (re)creates the scene; ``close()`` is idempotent."""
+
+    def __init__(self, dt: float = 0.05, physics_hz: float = 240.0):
+        self.dt = dt
+        self.substeps = max(1, int(round(physics_hz * dt)))
+        self.physics_dt = dt / self.substeps
+        self.client = p.connect(p.DIRECT)
+        self.robots: list[int] = []
+        self.ground = -1
+
+    def build(self, positions: np.ndarray, headings: np.ndarray, fixed: np.ndarray) -> None:
+        """Reset the simulation and place one robot per row of ``positions (N, 2)`` m, ``headings (N,)`` rad.
+
+        Robots with ``fixed[i]`` have a fixed base (landmarks never move).
+        """
+        c = self.client
+        p.resetSimulation(physicsClientId=c)
+        p.setGravity(0, 0, -9.81, physicsClientId=c)
+        p.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSubSteps=0, deterministicOverlappingPairs=1,
+                                    physicsClientId=c)
+        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
+        self.ground = p.createMultiBody(0, plane, physicsClientId=c)
+        p.changeDynamics(self.ground, -1, lateralFriction=1.0, physicsClientId=c)
+        self.robots = []
+        for (x, y), th, fix in zip(positions, headings, fixed, strict=True):
+            body = p.loadURDF(str(ROBOT_URDF), [float(x), float(y), WHEEL_RADIUS_M],
+                              p.getQuaternionFromEuler([0, 0, float(th)]), useFixedBase=bool(fix),
+                              flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+            for wheel in (LEFT_WHEEL, RIGHT_WHEEL):
+                p.changeDynamics(body, wheel, lateralFriction=1.0, physicsClientId=c)
+            self.robots.append(body)
+        self.set_wheel_speeds(np.zeros((len(self.robots), 2)))
+
+    def set_wheel_speeds(self, wheel_mps: np.ndarray) -> None:
+        """Command wheel rim speeds ``(N, 2)`` ``[u_L, u_R]`` in m/s."""
+        omega = np.asarray(wheel_mps, dtype=float) / WHEEL_RADIUS_M
+        for body, (wl, wr) in zip(self.robots, omega, strict=True):
+            p.setJointMotorControlArray(body, [LEFT_WHEEL, RIGHT_WHEEL], p.VELOCITY_CONTROL,
+                                        targetVelocities=[wl, wr], forces=[WHEEL_MAX_TORQUE_NM] * 2,
+                                        physicsClientId=self.client)
+
+    def step(self) -> None:
+        """Advance one control period."""
+        for _ in range(self.substeps):
+            p.stepSimulation(physicsClientId=self.client)
+
+    def poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """Positions ``(N, 2)`` m and headings ``(N,)`` rad (yaw, wrapped to (-pi, pi])."""
+        pos = np.empty((len(self.robots), 2))
+        yaw = np.empty(len(self.robots))
+        for k, body in enumerate(self.robots):
+            xyz, q = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            pos[k] = xyz[:2]
+            # yaw of a quaternion (x, y, z, w)
+            yaw[k] = np.arctan2(2 * (q[3] * q[2] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
+        return pos, yaw
+
+    def close(self) -> None:
+        if self.client is not None and self.client >= 0:
+            try:
+                p.disconnect(physicsClientId=self.client)
+            except p.error:
+                pass
+        self.client = None
