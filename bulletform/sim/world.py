@@ -29,6 +29,7 @@ class World:
         self.client = p.connect(p.DIRECT)
         self.robots: list[int] = []
         self.ground = -1
+        self.settle_substeps = 24  # 0.1 s at 240 Hz of standing still after placing the robots
 
     def build(self, positions: np.ndarray, headings: np.ndarray, fixed: np.ndarray) -> None:
         """Reset the simulation and place one robot per row of ``positions (N, 2)`` m, ``headings (N,)`` rad.
@@ -51,7 +52,11 @@ class World:
             for wheel in (LEFT_WHEEL, RIGHT_WHEEL):
                 p.changeDynamics(body, wheel, lateralFriction=1.0, physicsClientId=c)
             self.robots.append(body)
+        # getBasePositionAndOrientation reports the centre of mass; keep its offset to the axle frame
+        self.com_offset = np.array(p.getDynamicsInfo(self.robots[0], -1, physicsClientId=c)[3][:2]) if self.robots else np.zeros(2)
         self.set_wheel_speeds(np.zeros((len(self.robots), 2)))
+        for _ in range(self.settle_substeps):  # let the robots come to rest on wheels and caster
+            p.stepSimulation(physicsClientId=c)
 
     def set_wheel_speeds(self, wheel_mps: np.ndarray) -> None:
         """Command wheel rim speeds ``(N, 2)`` ``[u_L, u_R]`` in m/s."""
@@ -67,7 +72,7 @@ class World:
             p.stepSimulation(physicsClientId=self.client)
 
     def poses(self) -> tuple[np.ndarray, np.ndarray]:
-        """Positions ``(N, 2)`` m and headings ``(N,)`` rad (yaw, wrapped to (-pi, pi])."""
+        """Axle-centre positions ``(N, 2)`` m and headings ``(N,)`` rad (yaw, wrapped to (-pi, pi])."""
         pos = np.empty((len(self.robots), 2))
         yaw = np.empty(len(self.robots))
         for k, body in enumerate(self.robots):
@@ -75,6 +80,10 @@ class World:
             pos[k] = xyz[:2]
             # yaw of a quaternion (x, y, z, w)
             yaw[k] = np.arctan2(2 * (q[3] * q[2] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
+        c, s = np.cos(yaw), np.sin(yaw)
+        ox, oy = self.com_offset
+        pos[:, 0] -= c * ox - s * oy
+        pos[:, 1] -= s * ox + c * oy
         return pos, yaw
 
     def close(self) -> None:

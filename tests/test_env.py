@@ -1,0 +1,128 @@
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import bulletform  # noqa: F401  (registers the envs)
+from bulletform.envs import CircleFormationEnv, FormationEnv, LineFormationEnv
+
+FAST_LIDAR = {"azimuth_resolution_deg": 2.0}
+
+
+@pytest.mark.parametrize("env_id", ["bulletform/Formation-v0", "bulletform/LineFormation-v0",
+                                    "bulletform/CircleFormation-v0"])
+def test_check_env_with_warnings_as_errors(env_id):
+    env = gym.make(env_id, lidar=FAST_LIDAR).unwrapped
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            check_env(env, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def test_same_seed_same_everything():
+    a = FormationEnv(num_robots=5, lidar=FAST_LIDAR)
+    b = FormationEnv(num_robots=5, lidar=FAST_LIDAR)
+    try:
+        oa, ia = a.reset(seed=7)
+        ob, ib = b.reset(seed=7)
+        rng = np.random.default_rng(0)
+        for _ in range(50):
+            act = rng.uniform(-1, 1, (5, 2)).astype(np.float32)
+            oa, ra, _, _, ia = a.step(act)
+            ob, rb, _, _, ib = b.step(act)
+            assert np.array_equal(oa["occupancy"], ob["occupancy"]) and np.array_equal(oa["gso"], ob["gso"])
+            assert ra == rb
+            for k in ia:
+                assert np.array_equal(np.asarray(ia[k]), np.asarray(ib[k])), k
+    finally:
+        a.close()
+        b.close()
+
+
+def test_shapes_info_and_landmarks():
+    env = LineFormationEnv(lidar=FAST_LIDAR)
+    try:
+        obs, info = env.reset(seed=0)
+        assert obs["occupancy"].shape == (7, 100, 100) and obs["occupancy"].dtype == np.uint8
+        assert info["landmark_mask"].tolist() == [False] * 5 + [True] * 2
+        np.testing.assert_allclose(info["positions"][5:], [[-7, 0], [7, 0]], atol=1e-3)
+        for _ in range(10):
+            obs, r, term, trunc, info = env.step(np.ones((7, 2), np.float32))
+        np.testing.assert_allclose(info["positions"][5:], [[-7, 0], [7, 0]], atol=1e-3)
+        assert r == -info["formation_error"] and not term and not trunc
+        assert set(info) >= {"positions", "headings", "expert_action", "formation_error", "time", "landmark_mask"}
+        assert info["time"] == pytest.approx(0.5)
+    finally:
+        env.close()
+
+
+def test_reset_options_and_render():
+    env = FormationEnv(num_robots=3, render_mode="rgb_array", render_size=64, lidar=FAST_LIDAR)
+    try:
+        pos = np.array([[0.0, 0.0], [2.0, 0.0], [1.0, 1.7]])
+        _, info = env.reset(seed=1, options={"positions": pos, "headings": np.zeros(3)})
+        np.testing.assert_allclose(info["positions"], pos, atol=2e-3)
+        img = env.render()
+        assert img.shape == (64, 64, 3) and img.dtype == np.uint8
+    finally:
+        env.close()
+
+
+def test_bad_inputs():
+    with pytest.raises(ValueError):
+        FormationEnv(num_robots=1)
+    with pytest.raises(ValueError):
+        FormationEnv(num_robots=2.5)
+    with pytest.raises(TypeError):
+        gym.make("bulletform/Formation-v0", bogus=3)
+    env = FormationEnv(num_robots=3, lidar=FAST_LIDAR)
+    try:
+        for bad in ({"positions": np.zeros((2, 2))}, {"positions": [[0, 0], [np.nan, 1], [3, 3]]},
+                    {"positions": [[0, 0], [0.1, 0], [3, 3]]}, {"headings": [0, 1]}):
+            with pytest.raises(ValueError):
+                env.reset(options=bad)
+        env.reset(seed=0)
+        _, _, _, _, info = env.step(np.zeros((3, 2)))
+        for bad in (np.zeros((2, 2)), np.full((3, 2), np.nan), np.full((3, 2), np.inf)):
+            with pytest.raises(ValueError):
+                env.step(bad)
+        # a rejected call leaves the episode intact
+        _, _, _, _, info2 = env.step(np.full((3, 2), 5.0))  # clipped, not rejected
+        assert info2["time"] == pytest.approx(info["time"] + env.dt)
+    finally:
+        env.close()
+        env.close()
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(n=st.integers(2, 7), seed=st.integers(0, 2**16), actions=st.lists(
+    st.floats(-3, 3, allow_nan=False), min_size=14, max_size=14))
+def test_random_starts_and_actions_keep_invariants(n, seed, actions):
+    env = FormationEnv(num_robots=n, lidar=FAST_LIDAR)
+    try:
+        obs, info = env.reset(seed=seed)
+        act = np.resize(np.array(actions, np.float32), (n, 2))
+        for _ in range(3):
+            obs, _, _, _, info = env.step(act)
+            s = obs["gso"]
+            assert np.array_equal(s, s.T) and np.all(np.diag(s) == 0) and set(np.unique(s)) <= {0.0, 1.0}
+            assert set(np.unique(obs["occupancy"])) <= {0, 1}
+            assert np.all(np.isfinite(info["positions"]))
+            assert np.all(np.abs(info["expert_action"]) <= 1.0 + 1e-6)
+    finally:
+        env.close()
+
+
+def test_circle_env_builds():
+    env = CircleFormationEnv(lidar=FAST_LIDAR)
+    try:
+        _, info = env.reset(seed=0)
+        assert info["landmark_mask"].tolist() == [False] * 6 + [True]
+    finally:
+        env.close()

@@ -1,0 +1,95 @@
+"""LIDAR geometry, occlusion, ground removal, and culling == full scan."""
+
+import numpy as np
+import pytest
+
+from bulletform.occupancy import cell_indices, occupancy_maps
+from bulletform.sim.lidar import Lidar, LidarConfig
+from bulletform.sim.world import World
+
+NOISELESS = dict(noise_std_m=0.0)
+
+
+def scan_maps(positions, headings, culling=True, seed=0, **cfg):
+    world = World()
+    try:
+        world.build(np.asarray(positions, float), np.asarray(headings, float), np.zeros(len(positions), bool))
+        pos, head = world.poses()
+        lidar = Lidar(LidarConfig(culling=culling, **cfg))
+        return lidar.occupancy_maps(world.client, pos, head, np.random.default_rng(seed), world.ground)
+    finally:
+        world.close()
+
+
+def test_cell_convention_by_hand():
+    i, j, inside = cell_indices(np.array([[0.0, 0.0], [0.05, -0.05], [-5.0, 4.99], [5.0, 0.0]]))
+    assert list(i[:3]) == [50, 50, 0] and list(j[:3]) == [50, 49, 99]
+    assert list(inside) == [True, True, True, False]
+    m = occupancy_maps(np.array([[1.25, -2.0]]), np.array([1]), 2)
+    assert m[1, 62, 30] == 1 and m.sum() == 1
+
+
+def test_lone_robot_sees_nothing_not_even_ground():
+    assert scan_maps([[0, 0]], [0.3], **NOISELESS).sum() == 0
+
+
+@pytest.mark.parametrize("heading", [0.0, np.pi / 2])
+def test_neighbour_appears_at_its_body_frame_position(heading):
+    # neighbour 3 m ahead of robot 0 (in robot 0's body frame: x = 3, y = 0)
+    c, s = np.cos(heading), np.sin(heading)
+    pos = [[0.0, 0.0], [3.0 * c, 3.0 * s]]
+    maps = scan_maps(pos, [heading, 0.0], **NOISELESS)
+    ii, jj = np.nonzero(maps[0])
+    x = (ii - 50 + 0.5) * 0.1
+    y = (jj - 50 + 0.5) * 0.1
+    assert len(ii) > 3
+    # returns lie on the near surface of the other robot: within its footprint around (3, 0)
+    assert np.all(np.hypot(x - 3.0, y) < 0.35)
+    assert np.all(x < 3.0 + 0.05)  # only the visible near side
+    # and robot 1 sees robot 0 behind-left of it in its own frame (heading 0 → world offset)
+    ii, jj = np.nonzero(maps[1])
+    x1, y1 = (ii - 50 + 0.5) * 0.1, (jj - 50 + 0.5) * 0.1
+    assert np.all(np.hypot(x1 + 3.0 * c, y1 + 3.0 * s) < 0.35)
+
+
+def test_occluded_robot_does_not_appear():
+    pos = [[0.0, 0.0], [2.0, 0.0], [4.0, 0.0]]  # robot 2 hidden behind robot 1 as seen from robot 0
+    maps = scan_maps(pos, [0.0, 0.0, 0.0], **NOISELESS)
+    ii, _ = np.nonzero(maps[0])
+    x = (ii - 50 + 0.5) * 0.1
+    assert len(x) > 0 and np.all(x < 2.5)
+
+
+def random_scene(rng, n):
+    pos = []
+    while len(pos) < n:
+        q = rng.uniform(-6, 6, 2)
+        if all(np.linalg.norm(q - r) > 0.62 for r in pos):
+            pos.append(q)
+    return np.array(pos), rng.uniform(0, 2 * np.pi, n)
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.03])
+def test_culling_equals_full_scan(noise, rng):
+    scenes = [random_scene(rng, n) for n in (2, 5, 9)]
+    # touching robots, and a robot right at the range limit
+    scenes.append((np.array([[0.0, 0.0], [0.62, 0.0], [0.0, 0.63]]), np.array([0.0, 1.0, 2.0])))
+    scenes.append((np.array([[0.0, 0.0], [10.1, 0.0], [-9.9, 0.5]]), np.array([0.0, 3.0, 0.2])))
+    for pos, head in scenes:
+        full = scan_maps(pos, head, culling=False, noise_std_m=noise, seed=3)
+        fast = scan_maps(pos, head, culling=True, noise_std_m=noise, seed=3)
+        assert np.array_equal(full, fast)
+
+
+def test_dropout_removes_returns():
+    pos = [[0.0, 0.0], [2.0, 0.0]]
+    base = scan_maps(pos, [0.0, 0.0], **NOISELESS).sum()
+    dropped = scan_maps(pos, [0.0, 0.0], noise_std_m=0.0, dropout=0.9).sum()
+    assert dropped < base
+
+
+def test_config_rejects_nonsense():
+    with pytest.raises(ValueError):
+        LidarConfig(dropout=1.5)
+    with pytest.raises(TypeError):
+        LidarConfig.from_any({"rings": 3})
