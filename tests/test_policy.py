@@ -1,0 +1,118 @@
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from bulletform.policy import AggregationGNN, FormationPolicy, OccupancyEncoder
+from bulletform.policy.checkpoint import load_policy, save_policy
+from bulletform.policy.model import gso_to_edge_index
+
+
+def random_team(rng, n):
+    occ = (rng.random((n, 100, 100)) < 0.01).astype(np.uint8)
+    upper = np.triu(rng.random((n, n)) < 0.4, 1)
+    gso = (upper | upper.T).astype(np.float32)
+    return occ, gso
+
+
+def test_gnn_matches_dense_formula_on_hand_built_graph():
+    torch.manual_seed(0)
+    layer = AggregationGNN(3, 2, k=1)
+    x = torch.randn(4, 3)
+    s = torch.tensor([[0, 1, 1, 0], [1, 0, 0, 0], [1, 0, 0, 1], [0, 0, 1, 0]], dtype=torch.float32)
+    edge_index = gso_to_edge_index(s)
+    h, b = layer.lin.weight.T, layer.lin.bias  # h: (2F, G)
+    expected = torch.relu(torch.cat([x, s @ x], 1) @ h + b)
+    torch.testing.assert_close(layer(x, edge_index), expected)
+    # node 1's only neighbour is node 0: check one entry fully by hand
+    z1 = torch.cat([x[1], x[0]])
+    torch.testing.assert_close(layer(x, edge_index)[1], torch.relu(z1 @ h + b))
+    assert repr(layer) == "AggregationGNN(3, 2, k=1)"
+
+
+def test_two_hops_dense():
+    torch.manual_seed(1)
+    layer = AggregationGNN(2, 3, k=2, bias=False)
+    x = torch.randn(5, 2)
+    s = torch.zeros(5, 5)
+    for i, j in [(0, 1), (1, 2), (2, 3), (3, 4)]:
+        s[i, j] = s[j, i] = 1
+    expected = torch.relu(torch.cat([x, s @ x, s @ s @ x], 1) @ layer.lin.weight.T)
+    torch.testing.assert_close(layer(x, gso_to_edge_index(s)), expected)
+
+
+def test_cnn_block_shapes_follow_table_1():
+    enc = OccupancyEncoder()
+    x = torch.zeros(2, 1, 100, 100)
+    shapes = []
+    for block in enc.blocks:
+        x = block(x)
+        shapes.append(tuple(x.shape[1:]))
+    assert shapes == [(32, 50, 50), (32, 50, 50), (64, 25, 25), (128, 12, 12), (128, 12, 12)]
+    assert x.flatten(1).shape[1] == 18432
+    assert enc.compress(x).shape == (2, 128)
+
+
+def test_permutation_equivariance(rng):
+    torch.manual_seed(0)
+    model = FormationPolicy().eval()
+    occ, gso = random_team(rng, 6)
+    perm = rng.permutation(6)
+    a = model.act_batched(occ, gso)
+    b = model.act_batched(occ[perm], gso[np.ix_(perm, perm)])
+    np.testing.assert_allclose(b, a[perm], atol=1e-5)
+
+
+@pytest.mark.parametrize("n", [1, 2, 5, 9])
+def test_decentralized_equals_batched(n, rng):
+    torch.manual_seed(n)
+    model = FormationPolicy().eval()
+    occ, gso = random_team(rng, n)
+    gso[0, :] = gso[:, 0] = 0  # robot 0 isolated
+    np.testing.assert_allclose(model.act_decentralized(occ, gso), model.act_batched(occ, gso), atol=1e-5)
+
+
+def test_batched_graphs_equal_single_graphs(rng):
+    torch.manual_seed(0)
+    model = FormationPolicy().eval()
+    (o1, s1), (o2, s2) = random_team(rng, 3), random_team(rng, 4)
+    x = model.maps_tensor(np.concatenate([o1, o2]))
+    ei = torch.cat([gso_to_edge_index(s1), gso_to_edge_index(s2, 3)], 1)
+    with torch.no_grad():
+        both = model(x, ei).numpy()
+    np.testing.assert_allclose(both[:3], model.act_batched(o1, s1), atol=1e-5)
+    np.testing.assert_allclose(both[3:], model.act_batched(o2, s2), atol=1e-5)
+
+
+def test_checkpoint_round_trip_and_refusals(tmp_path, rng):
+    torch.manual_seed(0)
+    model = FormationPolicy().eval()
+    path = tmp_path / "p.pt"
+    save_policy(path, model, {"task": "triangulation"})
+    occ, gso = random_team(rng, 4)
+    pol = load_policy(path)
+    np.testing.assert_array_equal(pol.act({"occupancy": occ, "gso": gso}), model.act_batched(occ, gso))
+    assert pol.task == "triangulation"
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("pwned",))
+
+    evil = tmp_path / "evil.pt"
+    torch.save({"format": "bulletform-policy", "x": Evil()}, evil)
+    with pytest.raises(ValueError, match="refused"):
+        load_policy(evil)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(ValueError):
+        load_policy(garbage)
+    data = torch.load(path, weights_only=True)
+    data["config"]["hidden"] = 64
+    other = tmp_path / "other.pt"
+    torch.save(data, other)
+    with pytest.raises(ValueError, match="mismatch"):
+        load_policy(other)
+    with pytest.raises(FileNotFoundError, match="shipped names"):
+        load_policy(tmp_path / "missing.pt")
+    assert pickle  # imported for clarity of the refused case
