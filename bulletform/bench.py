@@ -1,0 +1,191 @@
+"""``python -m bulletform.bench``: performance figures measured side by side in one run (not tests).
+
+Writes ``bench/results.json`` and prints a table: LIDAR maps/s vs the bare full-scan
+``rayTestBatch`` cost, Gabriel-graph time vs N (with brute force where feasible), policy
+inference per robot-step (eager vs fast), closed-loop simulated seconds per wall second.
+Each figure is the median of several repetitions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _median_time(fn, reps: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def _cpu_model() -> str:
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor()
+
+
+def bench_lidar(reps: int) -> dict:
+    import pybullet as p
+
+    from bulletform.envs import FormationEnv
+    from bulletform.sim.lidar import MAX_RAYS_PER_BATCH
+
+    env = FormationEnv(num_robots=9)
+    try:
+        _, info = env.reset(seed=0)
+        for _ in range(200):  # a converged 9-robot formation: neighbours 2 m apart
+            _, _, _, _, info = env.step(info["expert_action"])
+        pos, head = env.world.poses()
+        lidar, client = env.lidar, env.world.client
+        rng = np.random.default_rng(0)
+        pipeline = _median_time(lambda: lidar.occupancy_maps(client, pos, head, rng, env.world.ground), reps)
+        rays = lidar.candidate_rays(pos, head)
+        # bare full scan: the same 9 x 14400 rays, rayTestBatch only
+        full = lidar.__class__(lidar.config.__class__(culling=False))
+        owner = np.repeat(np.arange(9), full.rays_per_scan)
+        ray = np.tile(np.arange(full.rays_per_scan), 9)
+        c, s = np.cos(head[owner]), np.sin(head[owner])
+        db = full._dir_body[ray]
+        d = np.stack([c * db[:, 0] - s * db[:, 1], s * db[:, 0] + c * db[:, 1], db[:, 2]], 1)
+        o = np.column_stack([pos[owner], np.full(len(ray), full.config.height_m)])
+        a, b = o + d * full._start[ray][:, None], o + d * full._end[ray][:, None]
+
+        def bare():
+            for k in range(0, len(a), MAX_RAYS_PER_BATCH):
+                p.rayTestBatch(a[k : k + MAX_RAYS_PER_BATCH], b[k : k + MAX_RAYS_PER_BATCH],
+                               numThreads=full.config.num_threads, physicsClientId=client)
+
+        bare_t = _median_time(bare, max(2, reps // 2))
+        return {"scene": "N = 9 converged triangulation, default VLP-16 (16 x 900 rays)",
+                "maps_per_s": 9 / pipeline, "full_scan_maps_per_s": 9 / bare_t,
+                "speedup_vs_full_scan": bare_t / pipeline,
+                "rays_cast_per_step": int(sum(len(r) for r in rays)), "rays_full_scan": int(len(a)),
+                "full_scan_rays_per_s": len(a) / bare_t}
+    finally:
+        env.close()
+
+
+def bench_gabriel(reps: int) -> dict:
+    from bulletform.graph import gabriel_edges, gabriel_edges_bruteforce
+
+    rng = np.random.default_rng(0)
+    table = {}
+    for n in (10, 30, 100, 300, 1000):
+        pts = rng.uniform(-np.sqrt(n) * 2, np.sqrt(n) * 2, (n, 2))
+        row = {"delaunay_ms": 1e3 * _median_time(lambda: gabriel_edges(pts), reps)}
+        if n <= 100:
+            row["bruteforce_ms"] = 1e3 * _median_time(lambda: gabriel_edges_bruteforce(pts), 1, 0)
+        table[str(n)] = row
+    return {"n1000_ms": table["1000"]["delaunay_ms"], "ms_vs_n": table}
+
+
+def bench_policy(reps: int) -> dict:
+    import torch
+
+    from bulletform.policy import FormationPolicy
+    from bulletform.policy.fast import FastPolicy
+
+    torch.manual_seed(0)
+    model = FormationPolicy().eval()
+    fast, fast16 = FastPolicy(model), FastPolicy(model, bf16=True)
+    rng = np.random.default_rng(0)
+    out = {"ms_per_robot_step": {}, "fast_ms_per_robot_step": {}, "bf16_ms_per_robot_step": {}}
+    for n in (5, 9, 20):
+        occ = (rng.random((n, 100, 100)) < 0.02).astype(np.uint8)
+        gso = np.ones((n, n), np.float32) - np.eye(n, dtype=np.float32)
+        out["ms_per_robot_step"][str(n)] = 1e3 * _median_time(lambda: model.act_batched(occ, gso), reps) / n
+        out["fast_ms_per_robot_step"][str(n)] = 1e3 * _median_time(lambda: fast.act(occ, gso), reps) / n
+        out["bf16_ms_per_robot_step"][str(n)] = 1e3 * _median_time(lambda: fast16.act(occ, gso), reps) / n
+        if n == 9:
+            ref = model.act_batched(occ, gso)
+            out["fast_max_abs_error"] = float(np.abs(fast.act(occ, gso) - ref).max())
+            out["bf16_max_abs_error"] = float(np.abs(fast16.act(occ, gso) - ref).max())
+    out["fast_vs_eager"] = out["ms_per_robot_step"]["9"] / out["fast_ms_per_robot_step"]["9"]
+    out["bf16_vs_eager"] = out["ms_per_robot_step"]["9"] / out["bf16_ms_per_robot_step"]["9"]
+    out["threads"] = torch.get_num_threads()
+    return out
+
+
+def bench_closed_loop(steps: int) -> dict:
+    from bulletform.envs import FormationEnv
+    from bulletform.policy.checkpoint import Policy, load_policy
+    from bulletform.policy.model import FormationPolicy
+
+    try:
+        policy = load_policy("triangulation", fast=True)
+        which = "shipped triangulation (fast fp32)"
+    except FileNotFoundError:
+        policy, which = Policy(FormationPolicy(), fast=True), "untrained (no shipped weights)"
+    out = {"policy": which, "sim_s_per_wall_s": {}, "expert_sim_s_per_wall_s": {}}
+    for n in (5, 9, 20):
+        for key, observe in (("sim_s_per_wall_s", True), ("expert_sim_s_per_wall_s", False)):
+            env = FormationEnv(num_robots=n, observe=observe)
+            try:
+                obs, info = env.reset(seed=0)
+                t = time.perf_counter()
+                for _ in range(steps):
+                    act = policy.act(obs) if observe else info["expert_action"]
+                    obs, _, _, _, info = env.step(act)
+                out[key][str(n)] = steps * env.dt / (time.perf_counter() - t)
+            finally:
+                env.close()
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bulletform.bench", description=__doc__)
+    ap.add_argument("--out", default="bench/results.json")
+    ap.add_argument("--reps", type=int, default=7, help="repetitions per timing (median reported)")
+    ap.add_argument("--steps", type=int, default=200, help="closed-loop steps per N")
+    args = ap.parse_args(argv)
+    import pybullet
+    import torch
+
+    res = {"machine": {"cpu": _cpu_model(), "cores": os.cpu_count(), "torch": torch.__version__,
+                       "pybullet": pybullet.getAPIVersion(), "python": platform.python_version()}}
+    for name, fn in (("lidar", lambda: bench_lidar(args.reps)), ("gabriel", lambda: bench_gabriel(args.reps)),
+                     ("policy", lambda: bench_policy(args.reps)),
+                     ("closed_loop", lambda: bench_closed_loop(args.steps))):
+        t = time.time()
+        res[name] = fn()
+        print(f"[{name} done in {time.time() - t:.0f} s]", flush=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(res, indent=2))
+    L, G, P, C = res["lidar"], res["gabriel"], res["policy"], res["closed_loop"]
+    rows = [
+        ("LIDAR maps/s (N=9)", f"{L['maps_per_s']:.1f}", f"full scan {L['full_scan_maps_per_s']:.1f} maps/s"),
+        ("LIDAR speedup vs full scan", f"{L['speedup_vs_full_scan']:.1f}x",
+         f"{L['rays_cast_per_step']} of {L['rays_full_scan']} rays"),
+        ("Gabriel graph N=1000", f"{G['n1000_ms']:.1f} ms", ""),
+        *[(f"Gabriel N={n}", f"{r['delaunay_ms']:.2f} ms", f"brute force {r['bruteforce_ms']:.1f} ms" if "bruteforce_ms" in r else "")
+          for n, r in G["ms_vs_n"].items()],
+        *[(f"policy ms/robot-step N={n}", f"eager {P['ms_per_robot_step'][n]:.2f}",
+           f"fast {P['fast_ms_per_robot_step'][n]:.2f}, bf16 {P['bf16_ms_per_robot_step'][n]:.2f}") for n in ("5", "9", "20")],
+        ("policy fast/eager (N=9)", f"{P['fast_vs_eager']:.2f}x", f"max |Δa| {P['fast_max_abs_error']:.1e}; bf16 {P['bf16_vs_eager']:.2f}x, |Δa| {P['bf16_max_abs_error']:.1e}"),
+        *[(f"closed loop N={n} sim s / wall s", f"learned {C['sim_s_per_wall_s'][n]:.2f}", f"expert {C['expert_sim_s_per_wall_s'][n]:.2f}")
+          for n in ("5", "9", "20")],
+    ]
+    w = max(len(r[0]) for r in rows)
+    for a, b, c in rows:
+        print(f"{a:<{w}}  {b:>16}  {c}")
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

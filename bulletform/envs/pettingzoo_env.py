@@ -1,0 +1,74 @@
+"""PettingZoo ``ParallelEnv`` view of the formation envs (optional dependency ``pettingzoo``).
+
+Agents ``robot_0 … robot_{M-1}`` are the mobile robots. Each agent observes its own occupancy map
+and its row of the GSO (over all N robots, landmarks included); it acts with its own ``[u_L, u_R]``.
+Every agent gets the team reward ``-formation_error``.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from bulletform.evaluation.rollout import make_env
+from bulletform.occupancy import MAP_SIZE
+
+
+class FormationParallelEnv(ParallelEnv):
+    metadata = {"name": "bulletform_formation_v0", "render_modes": ["rgb_array"]}
+
+    def __init__(self, task: str = "triangulation", num_robots: int | None = None, max_steps: int = 1200, **kwargs):
+        self.env = make_env(task, num_robots, **kwargs)
+        self.n = self.env.num_robots
+        self.mobile = np.flatnonzero(~self.env.landmark_mask)
+        self.possible_agents = [f"robot_{i}" for i in self.mobile]
+        self.agents: list[str] = []
+        self.max_steps = max_steps
+        self.render_mode = self.env.render_mode
+        self._steps = 0
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019 - spaces are fixed per agent
+    def observation_space(self, agent):
+        return spaces.Dict({"occupancy": spaces.Box(0, 1, (MAP_SIZE, MAP_SIZE), np.uint8),
+                            "gso_row": spaces.Box(0.0, 1.0, (self.n,), np.float32)})
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def action_space(self, agent):
+        return spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def _split(self, obs):
+        return {a: {"occupancy": obs["occupancy"][i], "gso_row": obs["gso"][i]}
+                for a, i in zip(self.agents, self.mobile, strict=True)}
+
+    def reset(self, seed=None, options=None):
+        self.agents = list(self.possible_agents)
+        self._steps = 0
+        # PettingZoo passes arbitrary options; the env itself rejects keys it does not know
+        known = {k: v for k, v in (options or {}).items() if k in ("positions", "headings")}
+        obs, info = self.env.reset(seed=seed, options=known)
+        return self._split(obs), {a: {"expert_action": info["expert_action"][i]} for a, i in zip(self.agents, self.mobile, strict=True)}
+
+    def step(self, actions):
+        act = np.zeros((self.n, 2), np.float32)
+        for a, i in zip(self.agents, self.mobile, strict=True):
+            act[i] = actions[a]
+        obs, reward, _, _, info = self.env.step(act)
+        self._steps += 1
+        trunc = self._steps >= self.max_steps
+        out = self._split(obs)
+        rewards = {a: float(reward) for a in self.agents}
+        infos = {a: {"expert_action": info["expert_action"][i]} for a, i in zip(self.agents, self.mobile, strict=True)}
+        terms = {a: False for a in self.agents}
+        truncs = {a: trunc for a in self.agents}
+        if trunc:
+            self.agents = []
+        return out, rewards, terms, truncs, infos
+
+    def render(self):
+        return self.env.render()
+
+    def close(self):
+        self.env.close()

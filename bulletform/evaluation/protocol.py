@@ -1,0 +1,142 @@
+"""Evaluation protocol: a TOML config → a list of trials, run in worker processes, results streamed to disk.
+
+Each trial has its own seed (``base_seed + index``), so results do not depend on the number of
+workers. Finished trials are appended to ``trials.jsonl`` as they complete; ``--resume`` skips them.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+PAPER_SIZES = [4, 5, 6, 7, 8, 9]
+
+
+@dataclass(frozen=True)
+class Trial:
+    group: str  # "table2", "scalability", "shapes"
+    task: str
+    controller: str  # "expert" or a policy name/path
+    num_robots: int | None
+    seed: int
+    duration_s: float
+    record: bool = False
+
+    @property
+    def key(self) -> str:
+        return f"{self.group}|{self.task}|{self.controller}|{self.num_robots}|{self.seed}|{self.duration_s}"
+
+
+_PROTOCOL_KEYS = {"trials", "duration_s", "sizes", "expert_sizes", "scalability_sizes", "scalability_trials",
+                  "shape_trials", "base_seed", "policies", "record_first"}
+
+
+def load_protocol(path: str | Path) -> dict:
+    with open(path, "rb") as fh:
+        cfg = tomllib.load(fh)
+    unknown = set(cfg) - _PROTOCOL_KEYS
+    if unknown:
+        raise ValueError(f"{path}: unknown protocol key(s) {sorted(unknown)}")
+    return cfg
+
+
+def build_trials(cfg: dict) -> list[Trial]:
+    trials_per = int(cfg.get("trials", 100))
+    dur = float(cfg.get("duration_s", 60.0))
+    seed0 = int(cfg.get("base_seed", 1000))
+    pol = {"triangulation": "triangulation", "line": "line", "circle": "circle", **cfg.get("policies", {})}
+    if trials_per < 1 or dur <= 0:
+        raise ValueError("trials must be >= 1 and duration_s > 0")
+    out = []
+    for n in cfg.get("sizes", PAPER_SIZES):
+        for s in range(trials_per):
+            rec = s == 0 and bool(cfg.get("record_first", True))
+            out.append(Trial("table2", "triangulation", pol["triangulation"], n, seed0 + 100 * n + s, dur, rec))
+    for n in cfg.get("expert_sizes", PAPER_SIZES):
+        for s in range(trials_per):
+            out.append(Trial("table2", "triangulation", "expert", n, seed0 + 100 * n + s, dur, s == 0))
+    for n in cfg.get("scalability_sizes", [12, 16, 20]):
+        for s in range(int(cfg.get("scalability_trials", trials_per))):
+            out.append(Trial("scalability", "triangulation", pol["triangulation"], n, seed0 + 100 * n + s, dur))
+    for task in ("line", "circle"):
+        for s in range(int(cfg.get("shape_trials", trials_per))):
+            for ctrl in (pol[task], "expert"):
+                out.append(Trial("shapes", task, ctrl, None, seed0 + 50_000 + s, dur, s == 0))
+    return out
+
+
+_POLICIES: dict = {}
+
+
+def run_one(trial: Trial, records_dir: str | None) -> dict:
+    """Worker entry: run one trial; policies are loaded once per process."""
+    import torch
+
+    from bulletform.evaluation.rollout import run_trial
+    from bulletform.policy.checkpoint import load_policy
+
+    torch.set_num_threads(1)
+    controller = "expert"
+    if trial.controller != "expert":
+        if trial.controller not in _POLICIES:
+            _POLICIES[trial.controller] = load_policy(trial.controller)
+        controller = _POLICIES[trial.controller]
+        if controller.task not in (None, trial.task):
+            raise ValueError(f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}")
+    res = run_trial(trial.task, controller, trial.num_robots, trial.seed, trial.duration_s, record=trial.record)
+    rec = res.pop("record", None)
+    if rec is not None and records_dir:
+        name = f"{trial.group}_{trial.task}_{'expert' if trial.controller == 'expert' else 'learned'}_N{res['num_robots']}_s{trial.seed}.npz"
+        rec.save(Path(records_dir) / name)
+        res["record"] = name
+    return {**asdict(trial), **res, "key": trial.key}
+
+
+def check_policies(trials: list[Trial]) -> None:
+    """Fail before anything runs when a policy is missing or trained for another task."""
+    from bulletform.policy.checkpoint import load_policy
+
+    for name, task in sorted({(t.controller, t.task) for t in trials if t.controller != "expert"}):
+        pol = load_policy(name)
+        if pol.task not in (None, task):
+            raise ValueError(f"policy {name!r} was trained for {pol.task!r}, not {task!r}")
+
+
+def run_trials(trials: list[Trial], out_dir: Path, workers: int, resume: bool = False) -> list[dict]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "records").mkdir(exist_ok=True)
+    path = out_dir / "trials.jsonl"
+    done: dict[str, dict] = {}
+    if resume and path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+                done[row["key"]] = row
+            except (json.JSONDecodeError, KeyError):
+                continue  # a line cut by an interruption
+    elif path.exists():
+        path.unlink()
+    todo = [t for t in trials if t.key not in done]
+    with open(path, "a") as fh, tqdm(total=len(trials), initial=len(trials) - len(todo), desc="trials") as bar:
+        if workers == 1:
+            results = (run_one(t, str(out_dir / "records")) for t in todo)
+            for row in results:
+                fh.write(json.dumps(row) + "\n")
+                fh.flush()
+                done[row["key"]] = row
+                bar.update(1)
+        else:
+            with ProcessPoolExecutor(workers) as pool:
+                futures = [pool.submit(run_one, t, str(out_dir / "records")) for t in todo]
+                for f in as_completed(futures):
+                    row = f.result()
+                    fh.write(json.dumps(row) + "\n")
+                    fh.flush()
+                    done[row["key"]] = row
+                    bar.update(1)
+    return [done[t.key] for t in trials]

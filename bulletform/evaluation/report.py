@@ -1,0 +1,198 @@
+"""Paper-style report: ``results.json``, ``summary.md`` (Table 2, Fig. 5/6 numbers, shapes) and PNG figures."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+PAPER = {
+    "expert_n5": {"group_error": 1.76, "t_converge": 12.9},
+    "learned_n5": {"group_error": 3.12, "t_converge": 18.2},
+    "line": {"ours": (1.8, 1.1), "agarwal": (7.4, 2.9)},
+    "circle": {"ours": (3.4, 1.4), "agarwal": (4.2, 1.2)},
+}
+
+
+def _q(values):
+    v = np.array([x for x in values if x is not None], dtype=float)
+    if len(v) == 0:
+        return None, None, None
+    return tuple(float(x) for x in np.percentile(v, [50, 25, 75]))
+
+
+def _fmt(x, scale=1.0, unit=""):
+    return "—" if x is None else f"{x * scale:.2f}{unit}"
+
+
+def _miqr(values, scale=1.0):
+    m, lo, hi = _q(values)
+    if m is None:
+        return "—"
+    return f"{m * scale:.2f} [{lo * scale:.2f}, {hi * scale:.2f}]"
+
+
+def _rows(results, group, controller_is_expert, task="triangulation", n=None):
+    return [r for r in results if r["group"] == group and r["task"] == task
+            and (r["controller"] == "expert") == controller_is_expert and (n is None or r["num_robots"] == n)]
+
+
+def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
+    lines = [f"# bulletform evaluation — {header}", "",
+             "Metrics as defined in DESIGN.md: Ē_g/d* = mean of E_g/d* over the last 20 s; success(τ) = the 20 s "
+             "trailing mean stays below τ from some t_c to the end; T_converge = that smallest t_c; T_settle = "
+             "classic settling time of the instantaneous error. Medians with [25th, 75th] percentiles.", ""]
+    sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
+    for expert in (False, True):
+        name = "expert" if expert else "learned policy (trained with N = 5)"
+        lines += [f"## Table 2 and Fig. 5 — {name}", "",
+                  "| N | trials | success 5 % | success 10 % | Ē_g/d* % | T_converge(5 %) s | T_settle(5 %) s |",
+                  "|---|---|---|---|---|---|---|"]
+        for n in sizes:
+            rows = _rows(results, "table2", expert, n=n)
+            if not rows:
+                continue
+            s5 = 100 * np.mean([r["success_5"] for r in rows])
+            s10 = 100 * np.mean([r["success_10"] for r in rows])
+            lines.append(f"| {n} | {len(rows)} | {s5:.0f} % | {s10:.0f} % | {_miqr([r['group_error'] for r in rows], 100)} | "
+                         f"{_miqr([r['t_converge_5'] for r in rows])} | {_miqr([r['t_settle_5'] for r in rows])} |")
+        lines.append("")
+    lines += ["Paper (learned, Table 2): success 100 % at 10 % tolerance for N = 4…9; median Ē_g/d* 2–6 %.", ""]
+    e5, l5 = _rows(results, "table2", True, n=5), _rows(results, "table2", False, n=5)
+    if e5 and l5:
+        lines += ["## Fig. 6 — expert vs learned, N = 5", "",
+                  "| controller | median Ē_g/d* % | median T_converge(5 %) s | median T_settle(5 %) s | paper Ē_g/d* % | paper T_converge s |",
+                  "|---|---|---|---|---|---|"]
+        for label, rows, key in (("expert", e5, "expert_n5"), ("learned", l5, "learned_n5")):
+            lines.append(f"| {label} | {_fmt(_q([r['group_error'] for r in rows])[0], 100)} | "
+                         f"{_fmt(_q([r['t_converge_5'] for r in rows])[0])} | {_fmt(_q([r['t_settle_5'] for r in rows])[0])} | "
+                         f"{PAPER[key]['group_error']} | {PAPER[key]['t_converge']} |")
+        lines += ["", "The paper's T_converge cannot be reproduced from its wording (DESIGN.md); compare "
+                  "learned against expert within this table.", ""]
+    scal = [r for r in results if r["group"] == "scalability"]
+    if scal:
+        lines += ["## Scalability beyond the paper (policy trained with N = 5)", "",
+                  "| N | trials | success 10 % | median Ē_g/d* % |", "|---|---|---|---|"]
+        for n in sorted({r["num_robots"] for r in scal}):
+            rows = [r for r in scal if r["num_robots"] == n]
+            lines.append(f"| {n} | {len(rows)} | {100 * np.mean([r['success_10'] for r in rows]):.0f} % | "
+                         f"{_fmt(_q([r['group_error'] for r in rows])[0], 100)} |")
+        lines.append("")
+    shapes = [r for r in results if r["group"] == "shapes"]
+    if shapes:
+        lines += ["## Other formation shapes (Fig. 7) — mean ± SD of Ē_g/d* %", "",
+                  "| task | learned (ours) | expert (ours) | paper | Agarwal et al. 2020 |", "|---|---|---|---|---|"]
+        for task in ("line", "circle"):
+            cells = []
+            for expert in (False, True):
+                v = 100 * np.array([r["group_error"] for r in _rows(results, "shapes", expert, task)])
+                cells.append(f"{v.mean():.2f} ± {v.std(ddof=1) if len(v) > 1 else 0:.2f} (n={len(v)})" if len(v) else "—")
+            p, a = PAPER[task]["ours"], PAPER[task]["agarwal"]
+            lines.append(f"| {task} | {cells[0]} | {cells[1]} | {p[0]} ± {p[1]} | {a[0]} ± {a[1]} |")
+        lines.append("")
+    text = "\n".join(lines)
+    (out_dir / "summary.md").write_text(text)
+    (out_dir / "results.json").write_text(json.dumps(results, indent=1))
+    return text
+
+
+def write_figures(results: list[dict], out_dir: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bulletform.recording import EpisodeRecord
+
+    made = []
+    sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
+    # Fig. 5: box plots by N
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, label in ((axes[0], "group_error", "Ē_g/d* (%)"), (axes[1], "t_converge_5", "T_converge 5 % (s)")):
+        data, ticks = [], []
+        for n in sizes:
+            v = [r[key] * (100 if key == "group_error" else 1) for r in _rows(results, "table2", False, n=n)
+                 if r[key] is not None]
+            if v:
+                data.append(v)
+                ticks.append(n)
+        if data:
+            ax.boxplot(data, tick_labels=[str(t) for t in ticks])
+        ax.set_xlabel("number of robots N")
+        ax.set_ylabel(label)
+    fig.suptitle("Learned policy (trained with N = 5)")
+    fig.tight_layout()
+    fig.savefig(out_dir / "fig5_boxplots.png", dpi=110)
+    plt.close(fig)
+    made.append("fig5_boxplots.png")
+    # Fig. 6: expert vs learned at N = 5
+    e5, l5 = _rows(results, "table2", True, n=5), _rows(results, "table2", False, n=5)
+    if e5 and l5:
+        fig, axes = plt.subplots(1, 2, figsize=(8, 4))
+        axes[0].boxplot([[r["group_error"] * 100 for r in e5], [r["group_error"] * 100 for r in l5]],
+                        tick_labels=["expert", "learned"])
+        axes[0].set_ylabel("Ē_g/d* (%)")
+        axes[1].boxplot([[r["t_converge_5"] for r in e5 if r["t_converge_5"] is not None] or [np.nan],
+                         [r["t_converge_5"] for r in l5 if r["t_converge_5"] is not None] or [np.nan]],
+                        tick_labels=["expert", "learned"])
+        axes[1].set_ylabel("T_converge 5 % (s)")
+        fig.tight_layout()
+        fig.savefig(out_dir / "fig6_expert_vs_learned.png", dpi=110)
+        plt.close(fig)
+        made.append("fig6_expert_vs_learned.png")
+    # Fig. 4 / 7: trajectories and inter-robot distances from the recorded episodes
+    for r in results:
+        if not r.get("record"):
+            continue
+        rec = EpisodeRecord.load(out_dir / "records" / r["record"])
+        fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4.5))
+        k_all = range(len(rec.times))
+        for i in range(rec.positions.shape[1]):
+            a1.plot(rec.positions[:, i, 0], rec.positions[:, i, 1], lw=1)
+            a1.plot(*rec.positions[::200, i].T, "^", ms=4)
+        last = rec.edges_at(len(rec.times) - 1)
+        for i, j in last:
+            a1.plot(*rec.positions[-1, [i, j]].T, "k-", lw=1.5)
+        a1.set_aspect("equal")
+        a1.set_title("trajectories (markers every 10 s), final Gabriel graph")
+        sample = list(k_all)[::4]
+        for k in sample:
+            e = rec.edges_at(k)
+            d = np.linalg.norm(rec.positions[k, e[:, 0]] - rec.positions[k, e[:, 1]], axis=1)
+            a0.plot(np.full(len(d), rec.times[k]), d, ",", color="tab:blue")
+        a0.axhline(rec.d_star, color="k", ls="--", lw=1)
+        a0.set_xlabel("t (s)")
+        a0.set_ylabel("Gabriel-edge lengths d_ij (m)")
+        a0.set_ylim(0, 6)
+        ctrl = "expert" if r["controller"] == "expert" else "learned"
+        fig.suptitle(f"{r['task']}, {ctrl}, N = {r['num_robots']}, Ē_g/d* = {100 * r['group_error']:.2f} %")
+        fig.tight_layout()
+        name = f"episode_{Path(r['record']).stem}.png"
+        fig.savefig(out_dir / name, dpi=90)
+        plt.close(fig)
+        made.append(name)
+    return made
+
+
+def write_animation(out_dir: Path, policy_name: str, num_robots: int = 5, seed: int = 0,
+                    duration_s: float = 30.0, every: int = 10) -> str:
+    """An animated GIF of one learned episode from the env's ``rgb_array`` renderer (Gabriel edges drawn)."""
+    import imageio.v2 as imageio
+
+    from bulletform.envs import FormationEnv
+    from bulletform.policy.checkpoint import load_policy
+
+    policy = load_policy(policy_name)
+    env = FormationEnv(num_robots=num_robots, render_mode="rgb_array", render_size=320)
+    frames = []
+    try:
+        obs, _ = env.reset(seed=seed)
+        for k in range(int(duration_s / env.dt)):
+            if k % every == 0:
+                frames.append(env.render())
+            obs, *_ = env.step(policy.act(obs))
+    finally:
+        env.close()
+    imageio.mimsave(out_dir / "episode.gif", frames, duration=every * 0.05, loop=0)
+    return "episode.gif"
