@@ -1,0 +1,77 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from bulletform.evaluate import main
+from bulletform.evaluation.protocol import Trial, build_trials, run_trials
+from bulletform.evaluation.report import write_figures, write_summary
+from bulletform.policy import FormationPolicy
+from bulletform.policy.checkpoint import save_policy
+from bulletform.recording import EpisodeRecord
+
+EXPERT_TRIALS = [Trial("table2", "triangulation", "expert", n, 1000 + s, 4.0, s == 0) for n in (4, 5) for s in range(2)]
+
+
+def test_results_do_not_depend_on_worker_count(tmp_path):
+    one = run_trials(EXPERT_TRIALS, tmp_path / "w1", workers=1)
+    two = run_trials(EXPERT_TRIALS, tmp_path / "w2", workers=2)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "record"} for r in rows]  # noqa: E731
+    assert strip(one) == strip(two)
+
+
+def test_resume_keeps_finished_trials(tmp_path):
+    out = tmp_path / "r"
+    run_trials(EXPERT_TRIALS[:2], out, workers=1)
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    (out / "trials.jsonl").write_text("\n".join(lines) + '\n{"key": "cut off')  # interrupted write
+    rows = run_trials(EXPERT_TRIALS, out, workers=1, resume=True)
+    assert len(rows) == 4
+    assert [json.loads(x)["key"] for x in lines] == [r["key"] for r in rows[:2]]
+
+
+def test_report_and_record_round_trip(tmp_path):
+    rows = run_trials(EXPERT_TRIALS, tmp_path, workers=1)
+    text = write_summary(rows, tmp_path, "test")
+    assert "| 5 | 2 |" in text and (tmp_path / "results.json").exists()
+    figs = write_figures(rows, tmp_path)
+    assert all((tmp_path / f).exists() for f in figs)
+    rec = EpisodeRecord.load(tmp_path / "records" / rows[0]["record"])
+    assert rec.positions.shape[1] == 4 and len(rec.times) == len(rec.errors)
+    assert np.isclose(rec.errors[-1], rows[0]["final_error"])
+
+
+def test_bad_record_files_are_named(tmp_path):
+    bad = tmp_path / "cut.npz"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(ValueError, match="cut.npz"):
+        EpisodeRecord.load(bad)
+    np.savez(tmp_path / "old.npz", version=99)
+    with pytest.raises(ValueError, match="old.npz"):
+        EpisodeRecord.load(tmp_path / "old.npz")
+
+
+def test_cli_bad_input(tmp_path, capsys):
+    assert main(["--workers", "0"]) == 2
+    assert main(["--trials", "-1"]) == 2
+    assert main(["--policy", "nonexistent-policy", "--trials", "1"]) == 2
+    assert "triangulation, line, circle" in capsys.readouterr().err
+    torch.manual_seed(0)
+    path = tmp_path / "line.pt"
+    save_policy(path, FormationPolicy(), {"task": "line"})
+    assert main(["--policy", str(path), "--task", "triangulation", "--trials", "1"]) == 2
+    assert "trained for 'line'" in capsys.readouterr().err
+
+
+def test_expert_one_off_cli(tmp_path, capsys):
+    assert main(["--controller", "expert", "--num-robots", "4", "--trials", "2", "--duration", "5",
+                 "--workers", "1", "--out", str(tmp_path)]) == 0
+    assert "success@10%" in capsys.readouterr().out
+
+
+def test_protocol_sizes():
+    trials = build_trials({"trials": 2, "sizes": [4, 5], "expert_sizes": [5], "scalability_sizes": [12],
+                           "scalability_trials": 1, "shape_trials": 1})
+    assert len(trials) == 4 + 2 + 1 + 4
+    assert len({t.seed for t in trials if t.group == "table2" and t.controller == "expert"}) == 2
