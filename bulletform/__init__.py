@@ -17,8 +17,11 @@ for _id, _entry in _ENVS.items():
     if _id not in registry:
         register(id=_id, entry_point=_entry, max_episode_steps=1200)
 
-ENV_IDS = {"triangulation": "bulletform/Formation-v0", "line": "bulletform/LineFormation-v0",
-           "circle": "bulletform/CircleFormation-v0"}
+ENV_IDS = {
+    "triangulation": "bulletform/Formation-v0",
+    "line": "bulletform/LineFormation-v0",
+    "circle": "bulletform/CircleFormation-v0",
+}
 
 
 def load_policy(name_or_path, **kwargs):

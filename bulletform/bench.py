@@ -53,7 +53,9 @@ def bench_lidar(reps: int) -> dict:
         pos, head = env.world.poses()
         lidar, client = env.lidar, env.world.client
         rng = np.random.default_rng(0)
-        pipeline = _median_time(lambda: lidar.occupancy_maps(client, pos, head, rng, env.world.ground), reps)
+        pipeline = _median_time(
+            lambda: lidar.occupancy_maps(client, pos, head, rng, env.world.ground), reps
+        )
         rays = lidar.candidate_rays(pos, head)
         # bare full scan: the same 9 x 14400 rays, rayTestBatch only
         full = lidar.__class__(lidar.config.__class__(culling=False))
@@ -67,15 +69,23 @@ def bench_lidar(reps: int) -> dict:
 
         def bare():
             for k in range(0, len(a), MAX_RAYS_PER_BATCH):
-                p.rayTestBatch(a[k : k + MAX_RAYS_PER_BATCH], b[k : k + MAX_RAYS_PER_BATCH],
-                               numThreads=full.config.num_threads, physicsClientId=client)
+                p.rayTestBatch(
+                    a[k : k + MAX_RAYS_PER_BATCH],
+                    b[k : k + MAX_RAYS_PER_BATCH],
+                    numThreads=full.config.num_threads,
+                    physicsClientId=client,
+                )
 
         bare_t = _median_time(bare, max(2, reps // 2))
-        return {"scene": "N = 9 converged triangulation, default VLP-16 (16 x 900 rays)",
-                "maps_per_s": 9 / pipeline, "full_scan_maps_per_s": 9 / bare_t,
-                "speedup_vs_full_scan": bare_t / pipeline,
-                "rays_cast_per_step": int(sum(len(r) for r in rays)), "rays_full_scan": int(len(a)),
-                "full_scan_rays_per_s": len(a) / bare_t}
+        return {
+            "scene": "N = 9 converged triangulation, default VLP-16 (16 x 900 rays)",
+            "maps_per_s": 9 / pipeline,
+            "full_scan_maps_per_s": 9 / bare_t,
+            "speedup_vs_full_scan": bare_t / pipeline,
+            "rays_cast_per_step": int(sum(len(r) for r in rays)),
+            "rays_full_scan": int(len(a)),
+            "full_scan_rays_per_s": len(a) / bare_t,
+        }
     finally:
         env.close()
 
@@ -108,9 +118,15 @@ def bench_policy(reps: int) -> dict:
     for n in (5, 9, 20):
         occ = (rng.random((n, 100, 100)) < 0.02).astype(np.uint8)
         gso = np.ones((n, n), np.float32) - np.eye(n, dtype=np.float32)
-        out["ms_per_robot_step"][str(n)] = 1e3 * _median_time(lambda: model.act_batched(occ, gso), reps) / n
-        out["fast_ms_per_robot_step"][str(n)] = 1e3 * _median_time(lambda: fast.act(occ, gso), reps) / n
-        out["bf16_ms_per_robot_step"][str(n)] = 1e3 * _median_time(lambda: fast16.act(occ, gso), reps) / n
+        out["ms_per_robot_step"][str(n)] = (
+            1e3 * _median_time(lambda: model.act_batched(occ, gso), reps) / n
+        )
+        out["fast_ms_per_robot_step"][str(n)] = (
+            1e3 * _median_time(lambda: fast.act(occ, gso), reps) / n
+        )
+        out["bf16_ms_per_robot_step"][str(n)] = (
+            1e3 * _median_time(lambda: fast16.act(occ, gso), reps) / n
+        )
         if n == 9:
             ref = model.act_batched(occ, gso)
             out["fast_max_abs_error"] = float(np.abs(fast.act(occ, gso) - ref).max())
@@ -156,11 +172,21 @@ def main(argv=None) -> int:
     import pybullet
     import torch
 
-    res = {"machine": {"cpu": _cpu_model(), "cores": os.cpu_count(), "torch": torch.__version__,
-                       "pybullet": pybullet.getAPIVersion(), "python": platform.python_version()}}
-    for name, fn in (("lidar", lambda: bench_lidar(args.reps)), ("gabriel", lambda: bench_gabriel(args.reps)),
-                     ("policy", lambda: bench_policy(args.reps)),
-                     ("closed_loop", lambda: bench_closed_loop(args.steps))):
+    res = {
+        "machine": {
+            "cpu": _cpu_model(),
+            "cores": os.cpu_count(),
+            "torch": torch.__version__,
+            "pybullet": pybullet.getAPIVersion(),
+            "python": platform.python_version(),
+        }
+    }
+    for name, fn in (
+        ("lidar", lambda: bench_lidar(args.reps)),
+        ("gabriel", lambda: bench_gabriel(args.reps)),
+        ("policy", lambda: bench_policy(args.reps)),
+        ("closed_loop", lambda: bench_closed_loop(args.steps)),
+    ):
         t = time.time()
         res[name] = fn()
         print(f"[{name} done in {time.time() - t:.0f} s]", flush=True)
@@ -168,17 +194,46 @@ def main(argv=None) -> int:
     Path(args.out).write_text(json.dumps(res, indent=2))
     L, G, P, C = res["lidar"], res["gabriel"], res["policy"], res["closed_loop"]
     rows = [
-        ("LIDAR maps/s (N=9)", f"{L['maps_per_s']:.1f}", f"full scan {L['full_scan_maps_per_s']:.1f} maps/s"),
-        ("LIDAR speedup vs full scan", f"{L['speedup_vs_full_scan']:.1f}x",
-         f"{L['rays_cast_per_step']} of {L['rays_full_scan']} rays"),
+        (
+            "LIDAR maps/s (N=9)",
+            f"{L['maps_per_s']:.1f}",
+            f"full scan {L['full_scan_maps_per_s']:.1f} maps/s",
+        ),
+        (
+            "LIDAR speedup vs full scan",
+            f"{L['speedup_vs_full_scan']:.1f}x",
+            f"{L['rays_cast_per_step']} of {L['rays_full_scan']} rays",
+        ),
         ("Gabriel graph N=1000", f"{G['n1000_ms']:.1f} ms", ""),
-        *[(f"Gabriel N={n}", f"{r['delaunay_ms']:.2f} ms", f"brute force {r['bruteforce_ms']:.1f} ms" if "bruteforce_ms" in r else "")
-          for n, r in G["ms_vs_n"].items()],
-        *[(f"policy ms/robot-step N={n}", f"eager {P['ms_per_robot_step'][n]:.2f}",
-           f"fast {P['fast_ms_per_robot_step'][n]:.2f}, bf16 {P['bf16_ms_per_robot_step'][n]:.2f}") for n in ("5", "9", "20")],
-        ("policy fast/eager (N=9)", f"{P['fast_vs_eager']:.2f}x", f"max |Δa| {P['fast_max_abs_error']:.1e}; bf16 {P['bf16_vs_eager']:.2f}x, |Δa| {P['bf16_max_abs_error']:.1e}"),
-        *[(f"closed loop N={n} sim s / wall s", f"learned {C['sim_s_per_wall_s'][n]:.2f}", f"expert {C['expert_sim_s_per_wall_s'][n]:.2f}")
-          for n in ("5", "9", "20")],
+        *[
+            (
+                f"Gabriel N={n}",
+                f"{r['delaunay_ms']:.2f} ms",
+                f"brute force {r['bruteforce_ms']:.1f} ms" if "bruteforce_ms" in r else "",
+            )
+            for n, r in G["ms_vs_n"].items()
+        ],
+        *[
+            (
+                f"policy ms/robot-step N={n}",
+                f"eager {P['ms_per_robot_step'][n]:.2f}",
+                f"fast {P['fast_ms_per_robot_step'][n]:.2f}, bf16 {P['bf16_ms_per_robot_step'][n]:.2f}",
+            )
+            for n in ("5", "9", "20")
+        ],
+        (
+            "policy fast/eager (N=9)",
+            f"{P['fast_vs_eager']:.2f}x",
+            f"max |Δa| {P['fast_max_abs_error']:.1e}; bf16 {P['bf16_vs_eager']:.2f}x, |Δa| {P['bf16_max_abs_error']:.1e}",
+        ),
+        *[
+            (
+                f"closed loop N={n} sim s / wall s",
+                f"learned {C['sim_s_per_wall_s'][n]:.2f}",
+                f"expert {C['expert_sim_s_per_wall_s'][n]:.2f}",
+            )
+            for n in ("5", "9", "20")
+        ],
     ]
     w = max(len(r[0]) for r in rows)
     for a, b, c in rows:

@@ -24,19 +24,39 @@ import numpy as np
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m bulletform.evaluate", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m bulletform.evaluate",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--config", help="protocol TOML under evaluate/ (Table 2, scalability, shapes)")
-    ap.add_argument("--out", help="output folder for results.json, summary.md, figures (default reports/<name>)")
-    ap.add_argument("--controller", choices=["expert", "learned"], default=None, help="one-off run: which controller")
-    ap.add_argument("--policy", default=None, help="shipped policy name or checkpoint path (implies learned)")
+    ap.add_argument(
+        "--out", help="output folder for results.json, summary.md, figures (default reports/<name>)"
+    )
+    ap.add_argument(
+        "--controller",
+        choices=["expert", "learned"],
+        default=None,
+        help="one-off run: which controller",
+    )
+    ap.add_argument(
+        "--policy", default=None, help="shipped policy name or checkpoint path (implies learned)"
+    )
     ap.add_argument("--task", default="triangulation", choices=["triangulation", "line", "circle"])
     ap.add_argument("--num-robots", type=int, default=None, help="team size (triangulation)")
-    ap.add_argument("--trials", type=int, default=None, help="random starts (one-off run or protocol override)")
+    ap.add_argument(
+        "--trials", type=int, default=None, help="random starts (one-off run or protocol override)"
+    )
     ap.add_argument("--duration", type=float, default=None, help="seconds per trial")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: CPUs)")
-    ap.add_argument("--seed", type=int, default=1000, help="base seed; trial i uses a seed derived from it")
-    ap.add_argument("--resume", action="store_true", help="keep finished trials in --out and run the rest")
+    ap.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="worker processes (default: CPUs)"
+    )
+    ap.add_argument(
+        "--seed", type=int, default=1000, help="base seed; trial i uses a seed derived from it"
+    )
+    ap.add_argument(
+        "--resume", action="store_true", help="keep finished trials in --out and run the rest"
+    )
     ap.add_argument("--no-figures", action="store_true", help="skip PNG/GIF figures")
     return ap
 
@@ -46,23 +66,39 @@ def one_off(args) -> int:
 
     trials_n = 10 if args.trials is None else args.trials
     duration = 60.0 if args.duration is None else args.duration
-    ctrl = "expert" if args.controller == "expert" or (args.controller is None and args.policy is None) else (
-        args.policy or args.task)
-    trials = [Trial("oneoff", args.task, ctrl, args.num_robots, args.seed + s, duration) for s in range(trials_n)]
+    ctrl = (
+        "expert"
+        if args.controller == "expert" or (args.controller is None and args.policy is None)
+        else (args.policy or args.task)
+    )
+    trials = [
+        Trial("oneoff", args.task, ctrl, args.num_robots, args.seed + s, duration)
+        for s in range(trials_n)
+    ]
     check_policies(trials)
-    out = Path(args.out or f"reports/oneoff-{args.task}-{'expert' if ctrl == 'expert' else 'learned'}")
+    out = Path(
+        args.out or f"reports/oneoff-{args.task}-{'expert' if ctrl == 'expert' else 'learned'}"
+    )
     rows = run_trials(trials, out, args.workers, args.resume)
     ge = 100 * np.array([r["group_error"] for r in rows])
 
     def med(key):
         v = [r[key] for r in rows if r[key] is not None]
-        return f"{np.median(v):.2f} s [IQR {np.percentile(v, 25):.2f}-{np.percentile(v, 75):.2f}] ({len(v)}/{len(rows)} defined)" if v else "never"
+        return (
+            f"{np.median(v):.2f} s [IQR {np.percentile(v, 25):.2f}-{np.percentile(v, 75):.2f}] ({len(v)}/{len(rows)} defined)"
+            if v
+            else "never"
+        )
 
-    print(f"{args.task}, {ctrl}, N = {rows[0]['num_robots']}, {len(rows)} trials of {duration:.0f} s")
+    print(
+        f"{args.task}, {ctrl}, N = {rows[0]['num_robots']}, {len(rows)} trials of {duration:.0f} s"
+    )
     print(f"  success@5%  = {100 * np.mean([r['success_5'] for r in rows]):.1f} %")
     print(f"  success@10% = {100 * np.mean([r['success_10'] for r in rows]):.1f} %")
-    print(f"  Ē_g/d*      = median {np.median(ge):.2f} % [IQR {np.percentile(ge, 25):.2f}-{np.percentile(ge, 75):.2f}], "
-          f"mean {ge.mean():.2f} ± {ge.std(ddof=1) if len(ge) > 1 else 0:.2f} %")
+    print(
+        f"  Ē_g/d*      = median {np.median(ge):.2f} % [IQR {np.percentile(ge, 25):.2f}-{np.percentile(ge, 75):.2f}], "
+        f"mean {ge.mean():.2f} ± {ge.std(ddof=1) if len(ge) > 1 else 0:.2f} %"
+    )
     print(f"  T_converge(5%) = {med('t_converge_5')}")
     print(f"  T_settle(5%)   = {med('t_settle_5')}")
     (out / "results.json").write_text(json.dumps(rows, indent=1))
@@ -83,7 +119,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.config is None:
             return one_off(args)
-        from bulletform.evaluation.protocol import build_trials, check_policies, load_protocol, run_trials
+        from bulletform.evaluation.protocol import (
+            build_trials,
+            check_policies,
+            load_protocol,
+            run_trials,
+        )
         from bulletform.evaluation.report import write_animation, write_figures, write_summary
 
         cfg = load_protocol(args.config)
@@ -100,7 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     rows = run_trials(trials, out, args.workers, args.resume)
     wall = time.time() - t0
-    text = write_summary(rows, out, f"`{args.config}`, {len(rows)} trials, {wall / 60:.1f} min on {args.workers} workers")
+    text = write_summary(
+        rows,
+        out,
+        f"`{args.config}`, {len(rows)} trials, {wall / 60:.1f} min on {args.workers} workers",
+    )
     if not args.no_figures:
         write_figures(rows, out)
         write_animation(out, cfg.get("policies", {}).get("triangulation", "triangulation"))

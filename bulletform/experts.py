@@ -88,8 +88,12 @@ class GainSchedule:
 class TriangulationExpert:
     """Gradient law of eq. (7) over the Gabriel graph with the adaptive gain K_c (1 → 0.5)."""
 
-    def __init__(self, d_star: float = D_STAR_M, max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
-                 gain: GainSchedule | None = None):
+    def __init__(
+        self,
+        d_star: float = D_STAR_M,
+        max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
+        gain: GainSchedule | None = None,
+    ):
         self.d_star = d_star
         self.max_wheel_speed = max_wheel_speed
         self.gain = gain or GainSchedule()
@@ -106,7 +110,9 @@ class TriangulationExpert:
             error = float(np.mean(np.abs(d - self.d_star))) / self.d_star
         return distance_gradient_law(p, edges, self.d_star, self.gain(error))
 
-    def __call__(self, positions, headings, landmark_mask=None, error: float | None = None) -> np.ndarray:
+    def __call__(
+        self, positions, headings, landmark_mask=None, error: float | None = None
+    ) -> np.ndarray:
         check_team(positions, headings)
         return to_wheel_action(self.velocity(positions, error), headings, self.max_wheel_speed)
 
@@ -118,8 +124,14 @@ class CircleExpert:
     The gains are scaled by ``gain`` (1 → 0.5 once the circle error drops below 5 %).
     """
 
-    def __init__(self, d_star: float = D_STAR_M, k_c: float = 1.0, k_l: float = 10.0,
-                 max_wheel_speed: float = MAX_WHEEL_SPEED_MPS, gain: GainSchedule | None = None):
+    def __init__(
+        self,
+        d_star: float = D_STAR_M,
+        k_c: float = 1.0,
+        k_l: float = 10.0,
+        max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
+        gain: GainSchedule | None = None,
+    ):
         self.d_star, self.k_c, self.k_l = d_star, k_c, k_l
         self.max_wheel_speed = max_wheel_speed
         self.gain = gain or GainSchedule()
@@ -134,7 +146,9 @@ class CircleExpert:
         mobile = np.flatnonzero(~mask)
         scale = self.gain(error)
         edges = gabriel_edges(p)
-        edges = edges[~mask[edges[:, 0]] & ~mask[edges[:, 1]]]  # the landmark enters via the K_l term
+        edges = edges[
+            ~mask[edges[:, 0]] & ~mask[edges[:, 1]]
+        ]  # the landmark enters via the K_l term
         v = distance_gradient_law(p, edges, self.d_star, self.k_c * scale)
         diff = p[mobile] - centre
         dist = np.linalg.norm(diff, axis=1, keepdims=True)
@@ -144,7 +158,9 @@ class CircleExpert:
 
     def __call__(self, positions, headings, landmark_mask, error: float) -> np.ndarray:
         check_team(positions, headings)
-        act = to_wheel_action(self.velocity(positions, landmark_mask, error), headings, self.max_wheel_speed)
+        act = to_wheel_action(
+            self.velocity(positions, landmark_mask, error), headings, self.max_wheel_speed
+        )
         act[np.asarray(landmark_mask, dtype=bool)] = 0.0
         return act
 
@@ -187,6 +203,8 @@ class LineExpert:
 
     def __call__(self, positions, headings, landmark_mask, error: float = 0.0) -> np.ndarray:
         check_team(positions, headings)
-        act = to_wheel_action(self.velocity(positions, landmark_mask), headings, self.max_wheel_speed)
+        act = to_wheel_action(
+            self.velocity(positions, landmark_mask), headings, self.max_wheel_speed
+        )
         act[np.asarray(landmark_mask, dtype=bool)] = 0.0
         return act

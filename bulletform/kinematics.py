@@ -26,7 +26,11 @@ def unicycle_step(
 
 
 def integrate(
-    state: np.ndarray, wheel_speeds: np.ndarray, duration: float, dt: float = 1e-3, l: float = WHEEL_SEPARATION_M
+    state: np.ndarray,
+    wheel_speeds: np.ndarray,
+    duration: float,
+    dt: float = 1e-3,
+    l: float = WHEEL_SEPARATION_M,
 ) -> np.ndarray:
     """Integrate eq. (1) with constant wheel speeds for ``duration`` s using steps of ``dt`` s."""
     steps = int(round(duration / dt))
@@ -36,7 +40,10 @@ def integrate(
 
 
 def lookahead_transform(
-    velocity: np.ndarray, headings: np.ndarray, l: float = WHEEL_SEPARATION_M, c: float | None = None
+    velocity: np.ndarray,
+    headings: np.ndarray,
+    l: float = WHEEL_SEPARATION_M,
+    c: float | None = None,
 ) -> np.ndarray:
     """Paper eq. (8): single-integrator velocity ``(N, 2)`` m/s → wheel speeds ``(N, 2)`` ``[u_L, u_R]`` m/s.
 
@@ -57,7 +64,9 @@ def lookahead_point(state: np.ndarray, c: float = WHEEL_SEPARATION_M / 2) -> np.
     return state[..., :2] + c * np.stack([np.cos(state[..., 2]), np.sin(state[..., 2])], axis=-1)
 
 
-def saturate_wheel_speeds(wheel_speeds: np.ndarray, max_speed: float = MAX_WHEEL_SPEED_MPS) -> np.ndarray:
+def saturate_wheel_speeds(
+    wheel_speeds: np.ndarray, max_speed: float = MAX_WHEEL_SPEED_MPS
+) -> np.ndarray:
     """Scale each robot's ``[u_L, u_R]`` so that ``max(|u_L|, |u_R|) <= max_speed``, keeping their ratio."""
     u = np.asarray(wheel_speeds, dtype=float)
     peak = np.max(np.abs(u), axis=-1, keepdims=True)

@@ -16,7 +16,9 @@ def _check_series(times, errors) -> tuple[np.ndarray, np.ndarray]:
     t = np.asarray(times, dtype=float)
     e = np.asarray(errors, dtype=float)
     if t.ndim != 1 or t.shape != e.shape or len(t) == 0:
-        raise ValueError(f"times and errors must be 1-D of equal non-zero length, got {t.shape} and {e.shape}")
+        raise ValueError(
+            f"times and errors must be 1-D of equal non-zero length, got {t.shape} and {e.shape}"
+        )
     if not (np.all(np.isfinite(t)) and np.all(np.isfinite(e))):
         raise ValueError("times or errors contain NaN or inf")
     if np.any(np.diff(t) <= 0):

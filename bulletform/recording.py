@@ -9,8 +9,20 @@ from pathlib import Path
 import numpy as np
 
 FORMAT_VERSION = 1
-_KEYS = ("version", "task", "d_star", "dt", "times", "positions", "headings", "actions", "errors",
-         "landmark_mask", "edges", "edge_offsets")
+_KEYS = (
+    "version",
+    "task",
+    "d_star",
+    "dt",
+    "times",
+    "positions",
+    "headings",
+    "actions",
+    "errors",
+    "landmark_mask",
+    "edges",
+    "edge_offsets",
+)
 
 
 @dataclass
@@ -34,9 +46,17 @@ class EpisodeRecord:
 
     def save(self, path: str | Path) -> None:
         np.savez_compressed(
-            path, version=FORMAT_VERSION, task=self.task, d_star=self.d_star, dt=self.dt, times=self.times,
-            positions=self.positions.astype(np.float32), headings=self.headings.astype(np.float32),
-            actions=self.actions.astype(np.float32), errors=self.errors, landmark_mask=self.landmark_mask,
+            path,
+            version=FORMAT_VERSION,
+            task=self.task,
+            d_star=self.d_star,
+            dt=self.dt,
+            times=self.times,
+            positions=self.positions.astype(np.float32),
+            headings=self.headings.astype(np.float32),
+            actions=self.actions.astype(np.float32),
+            errors=self.errors,
+            landmark_mask=self.landmark_mask,
             edges=self.edges.astype(np.int16 if self.positions.shape[1] < 32000 else np.int32),
             edge_offsets=self.edge_offsets,
         )
@@ -49,7 +69,9 @@ class EpisodeRecord:
                 if missing:
                     raise ValueError(f"{path}: not an episode record (missing {missing})")
                 if int(z["version"]) != FORMAT_VERSION:
-                    raise ValueError(f"{path}: episode record version {int(z['version'])}, expected {FORMAT_VERSION}")
+                    raise ValueError(
+                        f"{path}: episode record version {int(z['version'])}, expected {FORMAT_VERSION}"
+                    )
                 data = {k: z[k] for k in _KEYS if k != "version"}
         except (zipfile.BadZipFile, EOFError, OSError) as exc:
             raise ValueError(f"{path}: truncated or unreadable episode record ({exc})") from exc
@@ -68,11 +90,31 @@ class EpisodeRecorder:
         self.rows: list[tuple] = []
 
     def add(self, time: float, positions, headings, action, error: float, edges) -> None:
-        self.rows.append((time, np.array(positions), np.array(headings), np.array(action), error, np.array(edges)))
+        self.rows.append(
+            (
+                time,
+                np.array(positions),
+                np.array(headings),
+                np.array(action),
+                error,
+                np.array(edges),
+            )
+        )
 
     def finish(self) -> EpisodeRecord:
         task, d_star, dt, mask = self.meta
         t, p, h, a, e, edges = zip(*self.rows, strict=True)
         offsets = np.concatenate([[0], np.cumsum([len(x) for x in edges])])
-        return EpisodeRecord(task, d_star, dt, np.array(t), np.stack(p), np.stack(h), np.stack(a),
-                             np.array(e, dtype=float), mask, np.concatenate(edges).reshape(-1, 2), offsets)
+        return EpisodeRecord(
+            task,
+            d_star,
+            dt,
+            np.array(t),
+            np.stack(p),
+            np.stack(h),
+            np.stack(a),
+            np.array(e, dtype=float),
+            mask,
+            np.concatenate(edges).reshape(-1, 2),
+            offsets,
+        )

@@ -22,15 +22,27 @@ from bulletform.learning.config import TrainConfig, load_config
 def build_parser() -> argparse.ArgumentParser:
     docs = TrainConfig.field_docs()
     keys = "\n".join(f"  {k:24s} {v}" for k, v in docs.items())
-    ap = argparse.ArgumentParser(prog="python -m bulletform.train", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog=f"config keys (TOML or --set):\n{keys}")
+    ap = argparse.ArgumentParser(
+        prog="python -m bulletform.train",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=f"config keys (TOML or --set):\n{keys}",
+    )
     ap.add_argument("--config", required=True, help="TOML file under train/ (flat keys, see below)")
-    ap.add_argument("--run-dir", required=True, help="where checkpoints, the data set and tensorboard logs go")
-    ap.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
-    ap.add_argument("--resume-if-exists", action="store_true",
-                    help="resume when --run-dir holds a checkpoint, else start (used by `make train`)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
+    ap.add_argument(
+        "--run-dir", required=True, help="where checkpoints, the data set and tensorboard logs go"
+    )
+    ap.add_argument(
+        "--resume", action="store_true", help="continue the run in --run-dir from its checkpoint"
+    )
+    ap.add_argument(
+        "--resume-if-exists",
+        action="store_true",
+        help="resume when --run-dir holds a checkpoint, else start (used by `make train`)",
+    )
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
+    )
     return ap
 
 

@@ -13,8 +13,10 @@ from bulletform.envs import CircleFormationEnv, FormationEnv, LineFormationEnv
 FAST_LIDAR = {"azimuth_resolution_deg": 2.0}
 
 
-@pytest.mark.parametrize("env_id", ["bulletform/Formation-v0", "bulletform/LineFormation-v0",
-                                    "bulletform/CircleFormation-v0"])
+@pytest.mark.parametrize(
+    "env_id",
+    ["bulletform/Formation-v0", "bulletform/LineFormation-v0", "bulletform/CircleFormation-v0"],
+)
 def test_check_env_with_warnings_as_errors(env_id):
     env = gym.make(env_id, lidar=FAST_LIDAR).unwrapped
     try:
@@ -36,7 +38,9 @@ def test_same_seed_same_everything():
             act = rng.uniform(-1, 1, (5, 2)).astype(np.float32)
             oa, ra, _, _, ia = a.step(act)
             ob, rb, _, _, ib = b.step(act)
-            assert np.array_equal(oa["occupancy"], ob["occupancy"]) and np.array_equal(oa["gso"], ob["gso"])
+            assert np.array_equal(oa["occupancy"], ob["occupancy"]) and np.array_equal(
+                oa["gso"], ob["gso"]
+            )
             assert ra == rb
             for k in ia:
                 assert np.array_equal(np.asarray(ia[k]), np.asarray(ib[k])), k
@@ -56,7 +60,14 @@ def test_shapes_info_and_landmarks():
             obs, r, term, trunc, info = env.step(np.ones((7, 2), np.float32))
         np.testing.assert_allclose(info["positions"][5:], [[-7, 0], [7, 0]], atol=1e-3)
         assert r == -info["formation_error"] and not term and not trunc
-        assert set(info) >= {"positions", "headings", "expert_action", "formation_error", "time", "landmark_mask"}
+        assert set(info) >= {
+            "positions",
+            "headings",
+            "expert_action",
+            "formation_error",
+            "time",
+            "landmark_mask",
+        }
         assert info["time"] == pytest.approx(0.5)
     finally:
         env.close()
@@ -83,8 +94,12 @@ def test_bad_inputs():
         gym.make("bulletform/Formation-v0", bogus=3)
     env = FormationEnv(num_robots=3, lidar=FAST_LIDAR)
     try:
-        for bad in ({"positions": np.zeros((2, 2))}, {"positions": [[0, 0], [np.nan, 1], [3, 3]]},
-                    {"positions": [[0, 0], [0.1, 0], [3, 3]]}, {"headings": [0, 1]}):
+        for bad in (
+            {"positions": np.zeros((2, 2))},
+            {"positions": [[0, 0], [np.nan, 1], [3, 3]]},
+            {"positions": [[0, 0], [0.1, 0], [3, 3]]},
+            {"headings": [0, 1]},
+        ):
             with pytest.raises(ValueError):
                 env.reset(options=bad)
         env.reset(seed=0)
@@ -101,8 +116,11 @@ def test_bad_inputs():
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(n=st.integers(2, 7), seed=st.integers(0, 2**16), actions=st.lists(
-    st.floats(-3, 3, allow_nan=False), min_size=14, max_size=14))
+@given(
+    n=st.integers(2, 7),
+    seed=st.integers(0, 2**16),
+    actions=st.lists(st.floats(-3, 3, allow_nan=False), min_size=14, max_size=14),
+)
 def test_random_starts_and_actions_keep_invariants(n, seed, actions):
     env = FormationEnv(num_robots=n, lidar=FAST_LIDAR)
     try:
@@ -111,7 +129,11 @@ def test_random_starts_and_actions_keep_invariants(n, seed, actions):
         for _ in range(3):
             obs, _, _, _, info = env.step(act)
             s = obs["gso"]
-            assert np.array_equal(s, s.T) and np.all(np.diag(s) == 0) and set(np.unique(s)) <= {0.0, 1.0}
+            assert (
+                np.array_equal(s, s.T)
+                and np.all(np.diag(s) == 0)
+                and set(np.unique(s)) <= {0.0, 1.0}
+            )
             assert set(np.unique(obs["occupancy"])) <= {0, 1}
             assert np.all(np.isfinite(info["positions"]))
             assert np.all(np.abs(info["expert_action"]) <= 1.0 + 1e-6)

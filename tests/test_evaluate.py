@@ -11,7 +11,11 @@ from bulletform.policy import FormationPolicy
 from bulletform.policy.checkpoint import save_policy
 from bulletform.recording import EpisodeRecord
 
-EXPERT_TRIALS = [Trial("table2", "triangulation", "expert", n, 1000 + s, 4.0, s == 0) for n in (4, 5) for s in range(2)]
+EXPERT_TRIALS = [
+    Trial("table2", "triangulation", "expert", n, 1000 + s, 4.0, s == 0)
+    for n in (4, 5)
+    for s in range(2)
+]
 
 
 def test_results_do_not_depend_on_worker_count(tmp_path):
@@ -65,13 +69,38 @@ def test_cli_bad_input(tmp_path, capsys):
 
 
 def test_expert_one_off_cli(tmp_path, capsys):
-    assert main(["--controller", "expert", "--num-robots", "4", "--trials", "2", "--duration", "5",
-                 "--workers", "1", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "--controller",
+                "expert",
+                "--num-robots",
+                "4",
+                "--trials",
+                "2",
+                "--duration",
+                "5",
+                "--workers",
+                "1",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     assert "success@10%" in capsys.readouterr().out
 
 
 def test_protocol_sizes():
-    trials = build_trials({"trials": 2, "sizes": [4, 5], "expert_sizes": [5], "scalability_sizes": [12],
-                           "scalability_trials": 1, "shape_trials": 1})
+    trials = build_trials(
+        {
+            "trials": 2,
+            "sizes": [4, 5],
+            "expert_sizes": [5],
+            "scalability_sizes": [12],
+            "scalability_trials": 1,
+            "shape_trials": 1,
+        }
+    )
     assert len(trials) == 4 + 2 + 1 + 4
     assert len({t.seed for t in trials if t.group == "table2" and t.controller == "expert"}) == 2

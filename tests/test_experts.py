@@ -38,13 +38,19 @@ def test_task_errors_by_hand():
     perfect = np.array([[-7 + 14 / 6 * k, 0.0] for k in range(1, 6)] + [[-7, 0], [7, 0]])
     assert line.formation_error(perfect) == pytest.approx(0.0, abs=1e-12)
     circle = Circle()
-    hexagon = np.array([[2 * np.cos(a), 2 * np.sin(a)] for a in np.arange(6) * np.pi / 3] + [[0, 0]])
+    hexagon = np.array(
+        [[2 * np.cos(a), 2 * np.sin(a)] for a in np.arange(6) * np.pi / 3] + [[0, 0]]
+    )
     assert circle.formation_error(hexagon) == pytest.approx(0.0, abs=1e-12)
     assert circle.formation_error(np.vstack([hexagon[:6] * 1.5, [[0, 0]]])) == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize("task,seed", [("triangulation", 0), ("triangulation", 1), ("line", 0), ("circle", 0)])
+@pytest.mark.parametrize(
+    "task,seed", [("triangulation", 0), ("triangulation", 1), ("line", 0), ("circle", 0)]
+)
 def test_expert_solves_task_within_40_s(task, seed):
-    out = run_trial(task, "expert", 5 if task == "triangulation" else None, seed=seed, duration_s=40.0)
+    out = run_trial(
+        task, "expert", 5 if task == "triangulation" else None, seed=seed, duration_s=40.0
+    )
     assert out["success_10"], out
     assert out["final_error"] < 0.05, out

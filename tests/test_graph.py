@@ -1,7 +1,12 @@
 import numpy as np
 import pytest
 
-from bulletform.graph import edges_from_gso, gabriel_edges, gabriel_edges_bruteforce, graph_shift_operator
+from bulletform.graph import (
+    edges_from_gso,
+    gabriel_edges,
+    gabriel_edges_bruteforce,
+    graph_shift_operator,
+)
 
 
 def as_set(e):

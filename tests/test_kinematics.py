@@ -34,7 +34,9 @@ def test_lookahead_point_moves_with_commanded_velocity(rng):
         v = rng.normal(size=2)
         u = lookahead_transform(v[None], np.array([state[2]]), L)[0]
         dt = 1e-6
-        moved = (lookahead_point(unicycle_step(state, u, dt, L), L / 2) - lookahead_point(state, L / 2)) / dt
+        moved = (
+            lookahead_point(unicycle_step(state, u, dt, L), L / 2) - lookahead_point(state, L / 2)
+        ) / dt
         np.testing.assert_allclose(moved, v, atol=1e-4)
 
 
@@ -44,7 +46,9 @@ def test_lookahead_matches_paper_matrix(rng):
         v = rng.normal(size=2)
         s, c = np.sin(th), np.cos(th)
         m = np.array([[s + c, s - c], [-s + c, s + c]])  # eq. (8) with l/(2c) = 1
-        np.testing.assert_allclose(lookahead_transform(v[None], np.array([th]), L)[0], m @ v, atol=1e-12)
+        np.testing.assert_allclose(
+            lookahead_transform(v[None], np.array([th]), L)[0], m @ v, atol=1e-12
+        )
 
 
 def test_saturation_keeps_ratio():

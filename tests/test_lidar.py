@@ -13,10 +13,16 @@ NOISELESS = dict(noise_std_m=0.0)
 def scan_maps(positions, headings, culling=True, seed=0, **cfg):
     world = World()
     try:
-        world.build(np.asarray(positions, float), np.asarray(headings, float), np.zeros(len(positions), bool))
+        world.build(
+            np.asarray(positions, float),
+            np.asarray(headings, float),
+            np.zeros(len(positions), bool),
+        )
         pos, head = world.poses()
         lidar = Lidar(LidarConfig(culling=culling, **cfg))
-        return lidar.occupancy_maps(world.client, pos, head, np.random.default_rng(seed), world.ground)
+        return lidar.occupancy_maps(
+            world.client, pos, head, np.random.default_rng(seed), world.ground
+        )
     finally:
         world.close()
 

@@ -70,7 +70,9 @@ def test_decentralized_equals_batched(n, rng):
     model = FormationPolicy().eval()
     occ, gso = random_team(rng, n)
     gso[0, :] = gso[:, 0] = 0  # robot 0 isolated
-    np.testing.assert_allclose(model.act_decentralized(occ, gso), model.act_batched(occ, gso), atol=1e-5)
+    np.testing.assert_allclose(
+        model.act_decentralized(occ, gso), model.act_batched(occ, gso), atol=1e-5
+    )
 
 
 def test_batched_graphs_equal_single_graphs(rng):
@@ -92,7 +94,9 @@ def test_checkpoint_round_trip_and_refusals(tmp_path, rng):
     save_policy(path, model, {"task": "triangulation"})
     occ, gso = random_team(rng, 4)
     pol = load_policy(path)
-    np.testing.assert_array_equal(pol.act({"occupancy": occ, "gso": gso}), model.act_batched(occ, gso))
+    np.testing.assert_array_equal(
+        pol.act({"occupancy": occ, "gso": gso}), model.act_batched(occ, gso)
+    )
     assert pol.task == "triangulation"
 
     class Evil:

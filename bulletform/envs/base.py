@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
-import pybullet as p
 from gymnasium import spaces
 
 from bulletform.constants import (
@@ -24,8 +23,14 @@ from bulletform.sim.world import World
 from bulletform.tasks import Task
 
 
-def sample_start(rng: np.random.Generator, num: int, radius: float, min_sep: float,
-                 fixed: np.ndarray | None = None, max_tries: int = 100_000) -> np.ndarray:
+def sample_start(
+    rng: np.random.Generator,
+    num: int,
+    radius: float,
+    min_sep: float,
+    fixed: np.ndarray | None = None,
+    max_tries: int = 100_000,
+) -> np.ndarray:
     """``num`` positions uniform in a disc of ``radius`` m, pairwise (and from ``fixed``) at least ``min_sep`` m apart."""
     placed = [np.asarray(q, dtype=float) for q in (fixed if fixed is not None else [])]
     out = []
@@ -33,8 +38,10 @@ def sample_start(rng: np.random.Generator, num: int, radius: float, min_sep: flo
     while len(out) < num:
         tries += 1
         if tries > max_tries:
-            raise ValueError(f"cannot place {num} robots {min_sep} m apart in a {radius} m disc; "
-                             "increase start_radius")
+            raise ValueError(
+                f"cannot place {num} robots {min_sep} m apart in a {radius} m disc; "
+                "increase start_radius"
+            )
         r = radius * np.sqrt(rng.random())
         a = 2 * np.pi * rng.random()
         q = np.array([r * np.cos(a), r * np.sin(a)])
@@ -49,10 +56,19 @@ class FormationEnvBase(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(self, task: Task, *, dt: float = DT_S, max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
-                 lidar: LidarConfig | dict | None = None, render_mode: str | None = None,
-                 observe: bool = True, start_radius: float = START_RADIUS_M, physics_hz: float = 240.0,
-                 render_size: int = 480):
+    def __init__(
+        self,
+        task: Task,
+        *,
+        dt: float = DT_S,
+        max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
+        lidar: LidarConfig | dict | None = None,
+        render_mode: str | None = None,
+        observe: bool = True,
+        start_radius: float = START_RADIUS_M,
+        physics_hz: float = 240.0,
+        render_size: int = 480,
+    ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not (dt > 0 and max_wheel_speed > 0 and start_radius > 0):
@@ -70,10 +86,12 @@ class FormationEnvBase(gym.Env):
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
         self.world = World(dt, physics_hz)
-        self.observation_space = spaces.Dict({
-            "occupancy": spaces.Box(0, 1, (n, MAP_SIZE, MAP_SIZE), np.uint8),
-            "gso": spaces.Box(0.0, 1.0, (n, n), np.float32),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "occupancy": spaces.Box(0, 1, (n, MAP_SIZE, MAP_SIZE), np.uint8),
+                "gso": spaces.Box(0.0, 1.0, (n, n), np.float32),
+            }
+        )
         self.action_space = spaces.Box(-1.0, 1.0, (n, 2), np.float32)
         self._zero_maps = np.zeros((n, MAP_SIZE, MAP_SIZE), dtype=np.uint8)
         self._steps = 0
@@ -96,8 +114,10 @@ class FormationEnvBase(gym.Env):
             np.fill_diagonal(d, np.inf)
             if np.min(d) < 2 * FOOTPRINT_RADIUS_M:
                 i, j = np.unravel_index(np.argmin(d), d.shape)
-                raise ValueError(f"options['positions']: robots {i} and {j} overlap "
-                                 f"({d[i, j]:.3f} m apart, need >= {2 * FOOTPRINT_RADIUS_M:.3f} m)")
+                raise ValueError(
+                    f"options['positions']: robots {i} and {j} overlap "
+                    f"({d[i, j]:.3f} m apart, need >= {2 * FOOTPRINT_RADIUS_M:.3f} m)"
+                )
         if "headings" in options:
             head = np.asarray(options["headings"], dtype=float)
             if head.shape != (n,):
@@ -121,8 +141,13 @@ class FormationEnvBase(gym.Env):
         super().reset(seed=seed)
         pos, head = self._check_start(options or {})
         if pos is None:
-            mobile = sample_start(self.np_random, self.task.num_mobile, self.start_radius,
-                                  MIN_START_SEPARATION_M, fixed=self.task.landmarks)
+            mobile = sample_start(
+                self.np_random,
+                self.task.num_mobile,
+                self.start_radius,
+                MIN_START_SEPARATION_M,
+                fixed=self.task.landmarks,
+            )
             pos = np.concatenate([mobile, self.task.landmarks])
         if head is None:
             head = self.np_random.uniform(0.0, 2 * np.pi, self.num_robots)
@@ -152,7 +177,9 @@ class FormationEnvBase(gym.Env):
         error = self.task.formation_error(pos)
         expert = self.expert(pos, head, self.landmark_mask, error)
         if self.observe:
-            maps = self.lidar.occupancy_maps(self.world.client, pos, head, self.np_random, self.world.ground)
+            maps = self.lidar.occupancy_maps(
+                self.world.client, pos, head, self.np_random, self.world.ground
+            )
         else:
             maps = self._zero_maps.copy()
         self._state = (pos, head, edges)

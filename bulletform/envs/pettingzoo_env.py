@@ -20,7 +20,13 @@ from bulletform.occupancy import MAP_SIZE
 class FormationParallelEnv(ParallelEnv):
     metadata = {"name": "bulletform_formation_v0", "render_modes": ["rgb_array"]}
 
-    def __init__(self, task: str = "triangulation", num_robots: int | None = None, max_steps: int = 1200, **kwargs):
+    def __init__(
+        self,
+        task: str = "triangulation",
+        num_robots: int | None = None,
+        max_steps: int = 1200,
+        **kwargs,
+    ):
         self.env = make_env(task, num_robots, **kwargs)
         self.n = self.env.num_robots
         self.mobile = np.flatnonzero(~self.env.landmark_mask)
@@ -30,18 +36,24 @@ class FormationParallelEnv(ParallelEnv):
         self.render_mode = self.env.render_mode
         self._steps = 0
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019 - spaces are fixed per agent
+    @functools.cache  # noqa: B019 - spaces are fixed per agent
     def observation_space(self, agent):
-        return spaces.Dict({"occupancy": spaces.Box(0, 1, (MAP_SIZE, MAP_SIZE), np.uint8),
-                            "gso_row": spaces.Box(0.0, 1.0, (self.n,), np.float32)})
+        return spaces.Dict(
+            {
+                "occupancy": spaces.Box(0, 1, (MAP_SIZE, MAP_SIZE), np.uint8),
+                "gso_row": spaces.Box(0.0, 1.0, (self.n,), np.float32),
+            }
+        )
 
-    @functools.lru_cache(maxsize=None)  # noqa: B019
+    @functools.cache  # noqa: B019
     def action_space(self, agent):
         return spaces.Box(-1.0, 1.0, (2,), np.float32)
 
     def _split(self, obs):
-        return {a: {"occupancy": obs["occupancy"][i], "gso_row": obs["gso"][i]}
-                for a, i in zip(self.agents, self.mobile, strict=True)}
+        return {
+            a: {"occupancy": obs["occupancy"][i], "gso_row": obs["gso"][i]}
+            for a, i in zip(self.agents, self.mobile, strict=True)
+        }
 
     def reset(self, seed=None, options=None):
         self.agents = list(self.possible_agents)
@@ -49,7 +61,10 @@ class FormationParallelEnv(ParallelEnv):
         # PettingZoo passes arbitrary options; the env itself rejects keys it does not know
         known = {k: v for k, v in (options or {}).items() if k in ("positions", "headings")}
         obs, info = self.env.reset(seed=seed, options=known)
-        return self._split(obs), {a: {"expert_action": info["expert_action"][i]} for a, i in zip(self.agents, self.mobile, strict=True)}
+        return self._split(obs), {
+            a: {"expert_action": info["expert_action"][i]}
+            for a, i in zip(self.agents, self.mobile, strict=True)
+        }
 
     def step(self, actions):
         act = np.zeros((self.n, 2), np.float32)
@@ -60,7 +75,10 @@ class FormationParallelEnv(ParallelEnv):
         trunc = self._steps >= self.max_steps
         out = self._split(obs)
         rewards = {a: float(reward) for a in self.agents}
-        infos = {a: {"expert_action": info["expert_action"][i]} for a, i in zip(self.agents, self.mobile, strict=True)}
+        infos = {
+            a: {"expert_action": info["expert_action"][i]}
+            for a, i in zip(self.agents, self.mobile, strict=True)
+        }
         terms = {a: False for a in self.agents}
         truncs = {a: trunc for a in self.agents}
         if trunc:

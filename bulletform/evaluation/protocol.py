@@ -32,8 +32,18 @@ class Trial:
         return f"{self.group}|{self.task}|{self.controller}|{self.num_robots}|{self.seed}|{self.duration_s}"
 
 
-_PROTOCOL_KEYS = {"trials", "duration_s", "sizes", "expert_sizes", "scalability_sizes", "scalability_trials",
-                  "shape_trials", "base_seed", "policies", "record_first"}
+_PROTOCOL_KEYS = {
+    "trials",
+    "duration_s",
+    "sizes",
+    "expert_sizes",
+    "scalability_sizes",
+    "scalability_trials",
+    "shape_trials",
+    "base_seed",
+    "policies",
+    "record_first",
+}
 
 
 def load_protocol(path: str | Path) -> dict:
@@ -49,20 +59,46 @@ def build_trials(cfg: dict) -> list[Trial]:
     trials_per = int(cfg.get("trials", 100))
     dur = float(cfg.get("duration_s", 60.0))
     seed0 = int(cfg.get("base_seed", 1000))
-    pol = {"triangulation": "triangulation", "line": "line", "circle": "circle", **cfg.get("policies", {})}
+    pol = {
+        "triangulation": "triangulation",
+        "line": "line",
+        "circle": "circle",
+        **cfg.get("policies", {}),
+    }
     if trials_per < 1 or dur <= 0:
         raise ValueError("trials must be >= 1 and duration_s > 0")
     out = []
     for n in cfg.get("sizes", PAPER_SIZES):
         for s in range(trials_per):
             rec = s == 0 and bool(cfg.get("record_first", True))
-            out.append(Trial("table2", "triangulation", pol["triangulation"], n, seed0 + 100 * n + s, dur, rec))
+            out.append(
+                Trial(
+                    "table2",
+                    "triangulation",
+                    pol["triangulation"],
+                    n,
+                    seed0 + 100 * n + s,
+                    dur,
+                    rec,
+                )
+            )
     for n in cfg.get("expert_sizes", PAPER_SIZES):
         for s in range(trials_per):
-            out.append(Trial("table2", "triangulation", "expert", n, seed0 + 100 * n + s, dur, s == 0))
+            out.append(
+                Trial("table2", "triangulation", "expert", n, seed0 + 100 * n + s, dur, s == 0)
+            )
     for n in cfg.get("scalability_sizes", [12, 16, 20]):
         for s in range(int(cfg.get("scalability_trials", trials_per))):
-            out.append(Trial("scalability", "triangulation", pol["triangulation"], n, seed0 + 100 * n + s, dur))
+            out.append(
+                Trial(
+                    "scalability",
+                    "triangulation",
+                    pol["triangulation"],
+                    n,
+                    seed0 + 100 * n + s,
+                    dur,
+                )
+            )
     for task in ("line", "circle"):
         for s in range(int(cfg.get("shape_trials", trials_per))):
             for ctrl in (pol[task], "expert"):
@@ -87,8 +123,12 @@ def run_one(trial: Trial, records_dir: str | None) -> dict:
             _POLICIES[trial.controller] = load_policy(trial.controller)
         controller = _POLICIES[trial.controller]
         if controller.task not in (None, trial.task):
-            raise ValueError(f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}")
-    res = run_trial(trial.task, controller, trial.num_robots, trial.seed, trial.duration_s, record=trial.record)
+            raise ValueError(
+                f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"
+            )
+    res = run_trial(
+        trial.task, controller, trial.num_robots, trial.seed, trial.duration_s, record=trial.record
+    )
     rec = res.pop("record", None)
     if rec is not None and records_dir:
         name = f"{trial.group}_{trial.task}_{'expert' if trial.controller == 'expert' else 'learned'}_N{res['num_robots']}_s{trial.seed}.npz"
@@ -107,7 +147,9 @@ def check_policies(trials: list[Trial]) -> None:
             raise ValueError(f"policy {name!r} was trained for {pol.task!r}, not {task!r}")
 
 
-def run_trials(trials: list[Trial], out_dir: Path, workers: int, resume: bool = False) -> list[dict]:
+def run_trials(
+    trials: list[Trial], out_dir: Path, workers: int, resume: bool = False
+) -> list[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "records").mkdir(exist_ok=True)
     path = out_dir / "trials.jsonl"
@@ -122,7 +164,10 @@ def run_trials(trials: list[Trial], out_dir: Path, workers: int, resume: bool = 
     elif path.exists():
         path.unlink()
     todo = [t for t in trials if t.key not in done]
-    with open(path, "a") as fh, tqdm(total=len(trials), initial=len(trials) - len(todo), desc="trials") as bar:
+    with (
+        open(path, "a") as fh,
+        tqdm(total=len(trials), initial=len(trials) - len(todo), desc="trials") as bar,
+    ):
         if workers == 1:
             results = (run_one(t, str(out_dir / "records")) for t in todo)
             for row in results:

@@ -34,62 +34,107 @@ def _miqr(values, scale=1.0):
 
 
 def _rows(results, group, controller_is_expert, task="triangulation", n=None):
-    return [r for r in results if r["group"] == group and r["task"] == task
-            and (r["controller"] == "expert") == controller_is_expert and (n is None or r["num_robots"] == n)]
+    return [
+        r
+        for r in results
+        if r["group"] == group
+        and r["task"] == task
+        and (r["controller"] == "expert") == controller_is_expert
+        and (n is None or r["num_robots"] == n)
+    ]
 
 
 def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
-    lines = [f"# bulletform evaluation — {header}", "",
-             "Metrics as defined in DESIGN.md: Ē_g/d* = mean of E_g/d* over the last 20 s; success(τ) = the 20 s "
-             "trailing mean stays below τ from some t_c to the end; T_converge = that smallest t_c; T_settle = "
-             "classic settling time of the instantaneous error. Medians with [25th, 75th] percentiles.", ""]
+    lines = [
+        f"# bulletform evaluation — {header}",
+        "",
+        "Metrics as defined in DESIGN.md: Ē_g/d* = mean of E_g/d* over the last 20 s; success(τ) = the 20 s "
+        "trailing mean stays below τ from some t_c to the end; T_converge = that smallest t_c; T_settle = "
+        "classic settling time of the instantaneous error. Medians with [25th, 75th] percentiles.",
+        "",
+    ]
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
     for expert in (False, True):
         name = "expert" if expert else "learned policy (trained with N = 5)"
-        lines += [f"## Table 2 and Fig. 5 — {name}", "",
-                  "| N | trials | success 5 % | success 10 % | Ē_g/d* % | T_converge(5 %) s | T_settle(5 %) s |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [
+            f"## Table 2 and Fig. 5 — {name}",
+            "",
+            "| N | trials | success 5 % | success 10 % | Ē_g/d* % | T_converge(5 %) s | T_settle(5 %) s |",
+            "|---|---|---|---|---|---|---|",
+        ]
         for n in sizes:
             rows = _rows(results, "table2", expert, n=n)
             if not rows:
                 continue
             s5 = 100 * np.mean([r["success_5"] for r in rows])
             s10 = 100 * np.mean([r["success_10"] for r in rows])
-            lines.append(f"| {n} | {len(rows)} | {s5:.0f} % | {s10:.0f} % | {_miqr([r['group_error'] for r in rows], 100)} | "
-                         f"{_miqr([r['t_converge_5'] for r in rows])} | {_miqr([r['t_settle_5'] for r in rows])} |")
+            lines.append(
+                f"| {n} | {len(rows)} | {s5:.0f} % | {s10:.0f} % | {_miqr([r['group_error'] for r in rows], 100)} | "
+                f"{_miqr([r['t_converge_5'] for r in rows])} | {_miqr([r['t_settle_5'] for r in rows])} |"
+            )
         lines.append("")
-    lines += ["Paper (learned, Table 2): success 100 % at 10 % tolerance for N = 4…9; median Ē_g/d* 2–6 %.", ""]
+    lines += [
+        "Paper (learned, Table 2): success 100 % at 10 % tolerance for N = 4…9; median Ē_g/d* 2–6 %.",
+        "",
+    ]
     e5, l5 = _rows(results, "table2", True, n=5), _rows(results, "table2", False, n=5)
     if e5 and l5:
-        lines += ["## Fig. 6 — expert vs learned, N = 5", "",
-                  "| controller | median Ē_g/d* % | median T_converge(5 %) s | median T_settle(5 %) s | paper Ē_g/d* % | paper T_converge s |",
-                  "|---|---|---|---|---|---|"]
+        lines += [
+            "## Fig. 6 — expert vs learned, N = 5",
+            "",
+            "| controller | median Ē_g/d* % | median T_converge(5 %) s | median T_settle(5 %) s | paper Ē_g/d* % | paper T_converge s |",
+            "|---|---|---|---|---|---|",
+        ]
         for label, rows, key in (("expert", e5, "expert_n5"), ("learned", l5, "learned_n5")):
-            lines.append(f"| {label} | {_fmt(_q([r['group_error'] for r in rows])[0], 100)} | "
-                         f"{_fmt(_q([r['t_converge_5'] for r in rows])[0])} | {_fmt(_q([r['t_settle_5'] for r in rows])[0])} | "
-                         f"{PAPER[key]['group_error']} | {PAPER[key]['t_converge']} |")
-        lines += ["", "The paper's T_converge cannot be reproduced from its wording (DESIGN.md); compare "
-                  "learned against expert within this table.", ""]
+            lines.append(
+                f"| {label} | {_fmt(_q([r['group_error'] for r in rows])[0], 100)} | "
+                f"{_fmt(_q([r['t_converge_5'] for r in rows])[0])} | {_fmt(_q([r['t_settle_5'] for r in rows])[0])} | "
+                f"{PAPER[key]['group_error']} | {PAPER[key]['t_converge']} |"
+            )
+        lines += [
+            "",
+            "The paper's T_converge cannot be reproduced from its wording (DESIGN.md); compare "
+            "learned against expert within this table.",
+            "",
+        ]
     scal = [r for r in results if r["group"] == "scalability"]
     if scal:
-        lines += ["## Scalability beyond the paper (policy trained with N = 5)", "",
-                  "| N | trials | success 10 % | median Ē_g/d* % |", "|---|---|---|---|"]
+        lines += [
+            "## Scalability beyond the paper (policy trained with N = 5)",
+            "",
+            "| N | trials | success 10 % | median Ē_g/d* % |",
+            "|---|---|---|---|",
+        ]
         for n in sorted({r["num_robots"] for r in scal}):
             rows = [r for r in scal if r["num_robots"] == n]
-            lines.append(f"| {n} | {len(rows)} | {100 * np.mean([r['success_10'] for r in rows]):.0f} % | "
-                         f"{_fmt(_q([r['group_error'] for r in rows])[0], 100)} |")
+            lines.append(
+                f"| {n} | {len(rows)} | {100 * np.mean([r['success_10'] for r in rows]):.0f} % | "
+                f"{_fmt(_q([r['group_error'] for r in rows])[0], 100)} |"
+            )
         lines.append("")
     shapes = [r for r in results if r["group"] == "shapes"]
     if shapes:
-        lines += ["## Other formation shapes (Fig. 7) — mean ± SD of Ē_g/d* %", "",
-                  "| task | learned (ours) | expert (ours) | paper | Agarwal et al. 2020 |", "|---|---|---|---|---|"]
+        lines += [
+            "## Other formation shapes (Fig. 7) — mean ± SD of Ē_g/d* %",
+            "",
+            "| task | learned (ours) | expert (ours) | paper | Agarwal et al. 2020 |",
+            "|---|---|---|---|---|",
+        ]
         for task in ("line", "circle"):
             cells = []
             for expert in (False, True):
-                v = 100 * np.array([r["group_error"] for r in _rows(results, "shapes", expert, task)])
-                cells.append(f"{v.mean():.2f} ± {v.std(ddof=1) if len(v) > 1 else 0:.2f} (n={len(v)})" if len(v) else "—")
+                v = 100 * np.array(
+                    [r["group_error"] for r in _rows(results, "shapes", expert, task)]
+                )
+                cells.append(
+                    f"{v.mean():.2f} ± {v.std(ddof=1) if len(v) > 1 else 0:.2f} (n={len(v)})"
+                    if len(v)
+                    else "—"
+                )
             p, a = PAPER[task]["ours"], PAPER[task]["agarwal"]
-            lines.append(f"| {task} | {cells[0]} | {cells[1]} | {p[0]} ± {p[1]} | {a[0]} ± {a[1]} |")
+            lines.append(
+                f"| {task} | {cells[0]} | {cells[1]} | {p[0]} ± {p[1]} | {a[0]} ± {a[1]} |"
+            )
         lines.append("")
     text = "\n".join(lines)
     (out_dir / "summary.md").write_text(text)
@@ -109,11 +154,17 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
     # Fig. 5: box plots by N
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, key, label in ((axes[0], "group_error", "Ē_g/d* (%)"), (axes[1], "t_converge_5", "T_converge 5 % (s)")):
+    for ax, key, label in (
+        (axes[0], "group_error", "Ē_g/d* (%)"),
+        (axes[1], "t_converge_5", "T_converge 5 % (s)"),
+    ):
         data, ticks = [], []
         for n in sizes:
-            v = [r[key] * (100 if key == "group_error" else 1) for r in _rows(results, "table2", False, n=n)
-                 if r[key] is not None]
+            v = [
+                r[key] * (100 if key == "group_error" else 1)
+                for r in _rows(results, "table2", False, n=n)
+                if r[key] is not None
+            ]
             if v:
                 data.append(v)
                 ticks.append(n)
@@ -130,12 +181,18 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
     e5, l5 = _rows(results, "table2", True, n=5), _rows(results, "table2", False, n=5)
     if e5 and l5:
         fig, axes = plt.subplots(1, 2, figsize=(8, 4))
-        axes[0].boxplot([[r["group_error"] * 100 for r in e5], [r["group_error"] * 100 for r in l5]],
-                        tick_labels=["expert", "learned"])
+        axes[0].boxplot(
+            [[r["group_error"] * 100 for r in e5], [r["group_error"] * 100 for r in l5]],
+            tick_labels=["expert", "learned"],
+        )
         axes[0].set_ylabel("Ē_g/d* (%)")
-        axes[1].boxplot([[r["t_converge_5"] for r in e5 if r["t_converge_5"] is not None] or [np.nan],
-                         [r["t_converge_5"] for r in l5 if r["t_converge_5"] is not None] or [np.nan]],
-                        tick_labels=["expert", "learned"])
+        axes[1].boxplot(
+            [
+                [r["t_converge_5"] for r in e5 if r["t_converge_5"] is not None] or [np.nan],
+                [r["t_converge_5"] for r in l5 if r["t_converge_5"] is not None] or [np.nan],
+            ],
+            tick_labels=["expert", "learned"],
+        )
         axes[1].set_ylabel("T_converge 5 % (s)")
         fig.tight_layout()
         fig.savefig(out_dir / "fig6_expert_vs_learned.png", dpi=110)
@@ -166,7 +223,9 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
         a0.set_ylabel("Gabriel-edge lengths d_ij (m)")
         a0.set_ylim(0, 6)
         ctrl = "expert" if r["controller"] == "expert" else "learned"
-        fig.suptitle(f"{r['task']}, {ctrl}, N = {r['num_robots']}, Ē_g/d* = {100 * r['group_error']:.2f} %")
+        fig.suptitle(
+            f"{r['task']}, {ctrl}, N = {r['num_robots']}, Ē_g/d* = {100 * r['group_error']:.2f} %"
+        )
         fig.tight_layout()
         name = f"episode_{Path(r['record']).stem}.png"
         fig.savefig(out_dir / name, dpi=90)
@@ -175,8 +234,14 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
     return made
 
 
-def write_animation(out_dir: Path, policy_name: str, num_robots: int = 5, seed: int = 0,
-                    duration_s: float = 30.0, every: int = 10) -> str:
+def write_animation(
+    out_dir: Path,
+    policy_name: str,
+    num_robots: int = 5,
+    seed: int = 0,
+    duration_s: float = 30.0,
+    every: int = 10,
+) -> str:
     """An animated GIF of one learned episode from the env's ``rgb_array`` renderer (Gabriel edges drawn)."""
     import imageio.v2 as imageio
 

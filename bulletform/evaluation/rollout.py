@@ -13,7 +13,9 @@ def make_env(task: str, num_robots: int | None = None, observe: bool = True, **k
     from bulletform.envs import CircleFormationEnv, FormationEnv, LineFormationEnv
 
     if task == "triangulation":
-        return FormationEnv(num_robots=5 if num_robots is None else num_robots, observe=observe, **kwargs)
+        return FormationEnv(
+            num_robots=5 if num_robots is None else num_robots, observe=observe, **kwargs
+        )
     if num_robots is not None and task == "line" and num_robots != 7:
         raise ValueError("the line task has a fixed team of 5 mobile + 2 landmark robots")
     if num_robots is not None and task == "circle" and num_robots != 7:
@@ -25,8 +27,15 @@ def make_env(task: str, num_robots: int | None = None, observe: bool = True, **k
     raise ValueError(f"unknown task {task!r}; choose triangulation, line or circle")
 
 
-def run_trial(task: str, controller, num_robots: int | None, seed: int, duration_s: float,
-              record: bool = False, env_kwargs: dict | None = None) -> dict:
+def run_trial(
+    task: str,
+    controller,
+    num_robots: int | None,
+    seed: int,
+    duration_s: float,
+    record: bool = False,
+    env_kwargs: dict | None = None,
+) -> dict:
     """Run one episode. ``controller`` is ``"expert"`` or an object with ``act(obs) -> (N, 2)``.
 
     Returns the metrics of :func:`bulletform.metrics.summarize` plus ``seed``, ``num_robots``,
@@ -42,14 +51,26 @@ def run_trial(task: str, controller, num_robots: int | None, seed: int, duration
         for _ in range(steps):
             action = info["expert_action"] if expert else controller.act(obs)
             if rec is not None:
-                rec.add(info["time"], info["positions"], info["headings"], action, info["formation_error"],
-                        info["edges"])
+                rec.add(
+                    info["time"],
+                    info["positions"],
+                    info["headings"],
+                    action,
+                    info["formation_error"],
+                    info["edges"],
+                )
             obs, _, _, _, info = env.step(action)
             times.append(info["time"])
             errors.append(info["formation_error"])
         if rec is not None:
-            rec.add(info["time"], info["positions"], info["headings"], np.zeros_like(action),
-                    info["formation_error"], info["edges"])
+            rec.add(
+                info["time"],
+                info["positions"],
+                info["headings"],
+                np.zeros_like(action),
+                info["formation_error"],
+                info["edges"],
+            )
         out = summarize(np.array(times), np.array(errors))
         out.update(seed=int(seed), num_robots=env.num_robots, final_error=float(errors[-1]))
         if rec is not None:

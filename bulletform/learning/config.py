@@ -74,7 +74,9 @@ class TrainConfig:
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
-            raise ValueError(f"impossible value for {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}")
+            raise ValueError(
+                f"impossible value for {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}"
+            )
 
     def beta(self, episode: int) -> float:
         """Probability of following the expert in episode ``episode`` (1-based), paper sec. 4.4."""
@@ -94,7 +96,11 @@ class TrainConfig:
         body = src.body[0].body
         docs = {}
         for a, b in zip(body, body[1:], strict=False):
-            if isinstance(a, ast.AnnAssign) and isinstance(b, ast.Expr) and isinstance(b.value, ast.Constant):
+            if (
+                isinstance(a, ast.AnnAssign)
+                and isinstance(b, ast.Expr)
+                and isinstance(b.value, ast.Constant)
+            ):
                 docs[a.target.id] = b.value.value
         return docs
 

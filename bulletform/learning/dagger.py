@@ -49,8 +49,11 @@ class DaggerTrainer:
         self.cfg = config
         self.run_dir = Path(run_dir)
         torch.set_num_threads(config.threads)
-        self.env = make_env(config.task, config.num_robots if config.task == "triangulation" else None,
-                            lidar={"noise_std_m": config.lidar_noise_std_m})
+        self.env = make_env(
+            config.task,
+            config.num_robots if config.task == "triangulation" else None,
+            lidar={"noise_std_m": config.lidar_noise_std_m},
+        )
         self.n = self.env.num_robots
         self.mobile = ~self.env.landmark_mask
         torch.manual_seed(config.seed)
@@ -63,7 +66,9 @@ class DaggerTrainer:
             self._load(ckpt_path)
         else:
             if self.run_dir.exists() and any(self.run_dir.iterdir()):
-                raise FileExistsError(f"{self.run_dir} already holds a run; use --resume or another --run-dir")
+                raise FileExistsError(
+                    f"{self.run_dir} already holds a run; use --resume or another --run-dir"
+                )
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
         self.data = TeamDataset(self.run_dir / "dataset", self.n, self.env.landmark_mask)
@@ -85,13 +90,19 @@ class DaggerTrainer:
             if data.get("format") != TRAIN_FORMAT:
                 raise ValueError("wrong format")
         except Exception as exc:  # noqa: BLE001
-            raise ValueError(f"--resume: {path} is corrupt or not a training checkpoint ({exc})") from exc
+            raise ValueError(
+                f"--resume: {path} is corrupt or not a training checkpoint ({exc})"
+            ) from exc
         saved = data["train_config"]
         if saved != self.cfg.to_dict():
-            diff = {k: (saved.get(k), v) for k, v in self.cfg.to_dict().items() if saved.get(k) != v}
+            diff = {
+                k: (saved.get(k), v) for k, v in self.cfg.to_dict().items() if saved.get(k) != v
+            }
             allowed = {"episodes", "threads", "eval_every", "eval_trials", "image_every"}
             if set(diff) - allowed:
-                raise ValueError(f"--resume: config differs from the run's in {sorted(set(diff) - allowed)}")
+                raise ValueError(
+                    f"--resume: config differs from the run's in {sorted(set(diff) - allowed)}"
+                )
         self.model.load_state_dict(data["policy"])
         self.optim.load_state_dict(data["optimizer"])
         self.episode = int(data["episode"])
@@ -100,24 +111,40 @@ class DaggerTrainer:
 
     def _save(self) -> None:
         count = self.data.flush()
-        atomic_torch_save({"format": TRAIN_FORMAT, "version": 1, "policy": self.model.state_dict(),
-                           "optimizer": self.optim.state_dict(), "episode": self.episode,
-                           "dataset_count": count, "train_config": self.cfg.to_dict(),
-                           "history": json.dumps(self.history)}, self.run_dir / CHECKPOINT)
+        atomic_torch_save(
+            {
+                "format": TRAIN_FORMAT,
+                "version": 1,
+                "policy": self.model.state_dict(),
+                "optimizer": self.optim.state_dict(),
+                "episode": self.episode,
+                "dataset_count": count,
+                "train_config": self.cfg.to_dict(),
+                "history": json.dumps(self.history),
+            },
+            self.run_dir / CHECKPOINT,
+        )
         save_policy(self.run_dir / POLICY, self.model, self.metadata())
 
     def metadata(self) -> dict:
         from bulletform import __version__
 
-        return {"task": self.cfg.task, "trained_num_robots": self.n, "episodes": self.episode,
-                "train_config": self.cfg.to_dict(), "code_version": __version__,
-                "history": self.history[-1] if self.history else None}
+        return {
+            "task": self.cfg.task,
+            "trained_num_robots": self.n,
+            "episodes": self.episode,
+            "train_config": self.cfg.to_dict(),
+            "code_version": __version__,
+            "history": self.history[-1] if self.history else None,
+        }
 
     # ---- Algorithm 1 ------------------------------------------------------------------
     def _learner_actions(self, obs) -> np.ndarray:
         self.model.eval()
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.bf16):
-            out = self.model(self.model.maps_tensor(obs["occupancy"]), gso_to_edge_index(obs["gso"]))
+            out = self.model(
+                self.model.maps_tensor(obs["occupancy"]), gso_to_edge_index(obs["gso"])
+            )
         return out.float().numpy()
 
     def collect(self, episode: int, rng: np.random.Generator) -> dict:
@@ -149,9 +176,14 @@ class DaggerTrainer:
                 wsum -= window.popleft()[1]
             if wsum / len(window) < cfg.early_stop_error:
                 break
-        return {"beta": beta, "length_s": t, "formation_error": wsum / len(window),
-                "samples": self.data.count - start_count, "learner_share": float(np.mean(learner_share)),
-                "last_obs": obs}
+        return {
+            "beta": beta,
+            "length_s": t,
+            "formation_error": wsum / len(window),
+            "samples": self.data.count - start_count,
+            "learner_share": float(np.mean(learner_share)),
+            "last_obs": obs,
+        }
 
     def update(self, rng: np.random.Generator) -> float:
         cfg = self.cfg
@@ -163,11 +195,15 @@ class DaggerTrainer:
             idx = np.sort(rng.integers(0, self.data.count, teams))
             maps, gso, act = self.data.get(idx)
             x = torch.from_numpy(maps.reshape(-1, 1, *maps.shape[2:]).astype(np.float32))
-            edge_index = torch.cat([gso_to_edge_index(s, b * self.n) for b, s in enumerate(gso)], dim=1)
+            edge_index = torch.cat(
+                [gso_to_edge_index(s, b * self.n) for b, s in enumerate(gso)], dim=1
+            )
             target = torch.from_numpy(act.reshape(-1, 2))
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 pred = self.model(x, edge_index)
-            loss = F.mse_loss(pred.float()[mobile], target[mobile])  # eq. (4) up to the constant 1/2
+            loss = F.mse_loss(
+                pred.float()[mobile], target[mobile]
+            )  # eq. (4) up to the constant 1/2
             self.optim.zero_grad(set_to_none=True)
             loss.backward()
             self.optim.step()
@@ -180,11 +216,20 @@ class DaggerTrainer:
         sizes = [self.n] + ([cfg.eval_other_num_robots] if cfg.task == "triangulation" else [])
         out = {}
         for n in sizes:
-            trials = [run_trial(cfg.task, policy, n if cfg.task == "triangulation" else None,
-                                seed=10_000_000 + s, duration_s=cfg.eval_duration_s)
-                      for s in range(cfg.eval_trials)]
-            out[n] = {"success_10": float(np.mean([t["success_10"] for t in trials])),
-                      "formation_error": float(np.median([t["group_error"] for t in trials]))}
+            trials = [
+                run_trial(
+                    cfg.task,
+                    policy,
+                    n if cfg.task == "triangulation" else None,
+                    seed=10_000_000 + s,
+                    duration_s=cfg.eval_duration_s,
+                )
+                for s in range(cfg.eval_trials)
+            ]
+            out[n] = {
+                "success_10": float(np.mean([t["success_10"] for t in trials])),
+                "formation_error": float(np.median([t["group_error"] for t in trials])),
+            }
             self.writer.add_scalar(f"eval/success_10_N{n}", out[n]["success_10"], episode)
             self.writer.add_scalar(f"eval/formation_error_N{n}", out[n]["formation_error"], episode)
         return out
@@ -208,8 +253,13 @@ class DaggerTrainer:
                 update_s = time.time() - tu
                 self.episode = e
                 row = {k: v for k, v in stats.items() if k != "last_obs"}
-                row.update(episode=e, loss=loss, collect_s=collect_s, update_s=update_s,
-                           dataset_size=self.data.count)
+                row.update(
+                    episode=e,
+                    loss=loss,
+                    collect_s=collect_s,
+                    update_s=update_s,
+                    dataset_size=self.data.count,
+                )
                 w = self.writer
                 w.add_scalar("losses/mse", loss, e)
                 w.add_scalar("charts/beta", stats["beta"], e)
@@ -218,7 +268,9 @@ class DaggerTrainer:
                 w.add_scalar("charts/dataset_size", self.data.count, e)
                 w.add_scalar("charts/dataset_mb", self.data.size_bytes() / 2**20, e)
                 w.add_scalar("charts/samples_per_s", stats["samples"] / max(collect_s, 1e-9), e)
-                w.add_scalar("charts/updates_per_s", cfg.updates_per_episode / max(update_s, 1e-9), e)
+                w.add_scalar(
+                    "charts/updates_per_s", cfg.updates_per_episode / max(update_s, 1e-9), e
+                )
                 w.add_scalar("charts/learner_share", stats["learner_share"], e)
                 if cfg.image_every and e % cfg.image_every == 0:
                     maps = stats["last_obs"]["occupancy"][:4, None].astype(np.float32)
@@ -229,16 +281,24 @@ class DaggerTrainer:
                 self.history.append(row)
                 self._save()
                 w.flush()
-                bar.set_postfix(beta=f"{stats['beta']:.2f}", loss=f"{loss:.4f}", err=f"{stats['formation_error']:.3f}")
+                bar.set_postfix(
+                    beta=f"{stats['beta']:.2f}",
+                    loss=f"{loss:.4f}",
+                    err=f"{stats['formation_error']:.3f}",
+                )
                 bar.update(1)
         finally:
             bar.close()
             for s, h in old.items():
                 signal.signal(s, h)
-        summary = {"episodes": self.episode, "wall_s_this_session": time.time() - t0,
-                   "dataset_records": self.data.count, "dataset_mb": self.data.size_bytes() / 2**20,
-                   "final_loss": self.history[-1]["loss"] if self.history else None,
-                   "interrupted": stop.set}
+        summary = {
+            "episodes": self.episode,
+            "wall_s_this_session": time.time() - t0,
+            "dataset_records": self.data.count,
+            "dataset_mb": self.data.size_bytes() / 2**20,
+            "final_loss": self.history[-1]["loss"] if self.history else None,
+            "interrupted": stop.set,
+        }
         return summary
 
     def close(self) -> None:

@@ -27,7 +27,11 @@ class TeamDataset:
         self.map_bytes = num_robots * MAP_SIZE * MAP_SIZE // 8
         self.gso_bytes = (num_robots * num_robots + 7) // 8
         self.act_floats = num_robots * 2
-        meta = {"num_robots": num_robots, "map_size": MAP_SIZE, "landmark_mask": self.landmark_mask.tolist()}
+        meta = {
+            "num_robots": num_robots,
+            "map_size": MAP_SIZE,
+            "landmark_mask": self.landmark_mask.tolist(),
+        }
         meta_path = self.root / "meta.json"
         if meta_path.exists():
             old = json.loads(meta_path.read_text())
@@ -56,9 +60,15 @@ class TeamDataset:
     def truncate(self, count: int) -> None:
         """Drop records beyond ``count`` (a partial episode of an interrupted run)."""
         if count > self.count:
-            raise ValueError(f"{self.root}: data set has {self.count} records, checkpoint expects {count}")
+            raise ValueError(
+                f"{self.root}: data set has {self.count} records, checkpoint expects {count}"
+            )
         self.flush()
-        for k, size in (("maps", self.map_bytes), ("gso", self.gso_bytes), ("actions", self.act_floats * 4)):
+        for k, size in (
+            ("maps", self.map_bytes),
+            ("gso", self.gso_bytes),
+            ("actions", self.act_floats * 4),
+        ):
             self._files[k].close()
             os.truncate(self.root / f"{k}.bin", count * size)
             self._files[k] = open(self.root / f"{k}.bin", "ab")

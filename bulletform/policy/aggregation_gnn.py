@@ -31,8 +31,14 @@ class AggregationGNN(MessagePassing):
         - **output:** :math:`(N, G)`
     """
 
-    def __init__(self, in_channels: int, out_channels: int, k: int = 1, bias: bool = True,
-                 activation: nn.Module | None = None):
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        k: int = 1,
+        bias: bool = True,
+        activation: nn.Module | None = None,
+    ):
         super().__init__(aggr="add")
         if k < 0:
             raise ValueError(f"k must be >= 0, got {k}")

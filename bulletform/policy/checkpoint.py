@@ -39,9 +39,16 @@ def atomic_torch_save(obj, path: str | Path) -> None:
 
 def save_policy(path: str | Path, model: FormationPolicy, metadata: dict | None = None) -> None:
     meta = json.loads(json.dumps(metadata or {}))  # plain JSON types only
-    atomic_torch_save({"format": FORMAT, "version": VERSION, "config": model.config.to_dict(),
-                       "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
-                       "metadata": meta}, path)
+    atomic_torch_save(
+        {
+            "format": FORMAT,
+            "version": VERSION,
+            "config": model.config.to_dict(),
+            "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+            "metadata": meta,
+        },
+        path,
+    )
 
 
 def read_checkpoint(path: str | Path) -> dict:
@@ -52,9 +59,13 @@ def read_checkpoint(path: str | Path) -> dict:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        raise ValueError(f"{path}: refused: it holds pickled objects other than tensors ({exc})") from exc
+        raise ValueError(
+            f"{path}: refused: it holds pickled objects other than tensors ({exc})"
+        ) from exc
     except Exception as exc:  # noqa: BLE001 - any other failure means "not a checkpoint"
-        raise ValueError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from exc
+        raise ValueError(
+            f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})"
+        ) from exc
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ValueError(f"{path}: not a bulletform policy checkpoint")
     if data.get("version") != VERSION:
@@ -72,11 +83,16 @@ def model_from_checkpoint(data: dict, source: str = "checkpoint") -> FormationPo
     got = data["state_dict"]
     missing = sorted(set(expected) - set(got))
     unexpected = sorted(set(got) - set(expected))
-    shapes = [f"{k}: {tuple(got[k].shape)} vs {tuple(v.shape)}" for k, v in expected.items()
-              if k in got and tuple(got[k].shape) != tuple(v.shape)]
+    shapes = [
+        f"{k}: {tuple(got[k].shape)} vs {tuple(v.shape)}"
+        for k, v in expected.items()
+        if k in got and tuple(got[k].shape) != tuple(v.shape)
+    ]
     if missing or unexpected or shapes:
-        raise ValueError(f"{source}: architecture mismatch: missing {missing[:5]}, unexpected {unexpected[:5]}, "
-                         f"shape mismatch {shapes[:5]}")
+        raise ValueError(
+            f"{source}: architecture mismatch: missing {missing[:5]}, unexpected {unexpected[:5]}, "
+            f"shape mismatch {shapes[:5]}"
+        )
     model.load_state_dict(got)
     return model.eval()
 
@@ -109,12 +125,16 @@ def resolve(name_or_path: str | Path) -> Path:
     if str(name_or_path) in SHIPPED:
         path = WEIGHTS_DIR / f"{name_or_path}.pt"
         if not path.is_file():
-            raise FileNotFoundError(f"shipped policy {name_or_path!r} is not trained yet (no {path})")
+            raise FileNotFoundError(
+                f"shipped policy {name_or_path!r} is not trained yet (no {path})"
+            )
         return path
     path = Path(name_or_path)
     if not path.is_file():
-        raise FileNotFoundError(f"unknown policy {str(name_or_path)!r}: not a file, and the shipped names are "
-                                f"{', '.join(SHIPPED)}")
+        raise FileNotFoundError(
+            f"unknown policy {str(name_or_path)!r}: not a file, and the shipped names are "
+            f"{', '.join(SHIPPED)}"
+        )
     return path
 
 

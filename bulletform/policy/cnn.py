@@ -24,9 +24,14 @@ from torch import nn
 FLAT_FEATURES = 128 * 12 * 12  # 18432, Table 1
 
 
-def _block(c_in: int, c_out: int, stride: int = 1, padding: int = 1, pool: nn.Module | None = None) -> nn.Sequential:
-    layers: list[nn.Module] = [nn.Conv2d(c_in, c_out, 3, stride, padding, bias=False), nn.BatchNorm2d(c_out),
-                               nn.ReLU(inplace=True)]
+def _block(
+    c_in: int, c_out: int, stride: int = 1, padding: int = 1, pool: nn.Module | None = None
+) -> nn.Sequential:
+    layers: list[nn.Module] = [
+        nn.Conv2d(c_in, c_out, 3, stride, padding, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.ReLU(inplace=True),
+    ]
     if pool is not None:
         layers.append(pool)
     return nn.Sequential(*layers)
@@ -44,7 +49,9 @@ class OccupancyEncoder(nn.Module):
             _block(64, 128, stride=2, padding=0),
             _block(128, 128, pool=nn.MaxPool2d(3, stride=1, padding=1)),
         )
-        self.compress = nn.Sequential(nn.Flatten(), nn.Linear(FLAT_FEATURES, features), nn.ReLU(inplace=True))
+        self.compress = nn.Sequential(
+            nn.Flatten(), nn.Linear(FLAT_FEATURES, features), nn.ReLU(inplace=True)
+        )
 
     def forward(self, maps: torch.Tensor) -> torch.Tensor:
         return self.compress(self.blocks(maps))

@@ -41,9 +41,12 @@ class FormationPolicy(nn.Module):
         self.encoder = OccupancyEncoder(c.features)
         self.gnn = AggregationGNN(c.features, c.gnn_features, k=c.hops)
         self.head = nn.Sequential(
-            nn.Linear(c.gnn_features, c.hidden), nn.ReLU(),
-            nn.Linear(c.hidden, c.hidden), nn.ReLU(),
-            nn.Linear(c.hidden, 2), nn.Tanh(),
+            nn.Linear(c.gnn_features, c.hidden),
+            nn.ReLU(),
+            nn.Linear(c.hidden, c.hidden),
+            nn.ReLU(),
+            nn.Linear(c.hidden, 2),
+            nn.Tanh(),
         )
 
     def forward(self, maps: torch.Tensor, edge_index: torch.Tensor) -> torch.Tensor:
@@ -67,12 +70,17 @@ class FormationPolicy(nn.Module):
         its own MLP. ``k`` hops = ``k`` rounds of exchange."""
         n = len(occupancy)
         neighbours = [np.flatnonzero(np.asarray(gso[i]) > 0.5) for i in range(n)]
-        x = [self.encoder(self.maps_tensor(occupancy[i : i + 1]))[0] for i in range(n)]  # on robot i
+        x = [
+            self.encoder(self.maps_tensor(occupancy[i : i + 1]))[0] for i in range(n)
+        ]  # on robot i
         z = [[xi] for xi in x]
         current = x
         for _ in range(self.gnn.k):
             outbox = current  # each robot broadcasts its latest signal to its neighbours
-            current = [sum((outbox[j] for j in neighbours[i]), torch.zeros_like(outbox[i])) for i in range(n)]
+            current = [
+                sum((outbox[j] for j in neighbours[i]), torch.zeros_like(outbox[i]))
+                for i in range(n)
+            ]
             for i in range(n):
                 z[i].append(current[i])
         actions = []

@@ -71,14 +71,18 @@ class Lidar:
 
     def __init__(self, config: LidarConfig | None = None):
         self.config = c = config or LidarConfig()
-        self.elevations = np.radians(np.linspace(c.elevation_min_deg, c.elevation_max_deg, c.n_rings))
+        self.elevations = np.radians(
+            np.linspace(c.elevation_min_deg, c.elevation_max_deg, c.n_rings)
+        )
         self.n_azimuth = int(round(360.0 / c.azimuth_resolution_deg))
         self.azimuths = np.arange(self.n_azimuth) * np.radians(360.0 / self.n_azimuth)
         self.rays_per_scan = c.n_rings * self.n_azimuth
         # per ray (ring-major): elevation, body-frame azimuth, start and end distance along the ray
         el = np.repeat(self.elevations, self.n_azimuth)
         az = np.tile(self.azimuths, c.n_rings)
-        self._dir_body = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+        self._dir_body = np.stack(
+            [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1
+        )
         self._az = az
         self._start = c.min_range_m / np.cos(el)
         self._end = np.full_like(el, c.range_m)
@@ -117,33 +121,49 @@ class Lidar:
                 rings = np.flatnonzero(ring_mask)
                 if len(rings) == 0:
                     continue
-                k = np.arange(int(np.floor(lo_az / res)), int(np.ceil(hi_az / res)) + 1) % self.n_azimuth
+                k = (
+                    np.arange(int(np.floor(lo_az / res)), int(np.ceil(hi_az / res)) + 1)
+                    % self.n_azimuth
+                )
                 sel.append((rings[:, None] * self.n_azimuth + k[None, :]).ravel())
             out.append(np.unique(np.concatenate(sel)) if sel else np.zeros(0, dtype=np.int64))
         return out
 
     # ---- casting ------------------------------------------------------------------------
-    def _cast(self, client: int, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _cast(
+        self, client: int, starts: np.ndarray, ends: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """rayTestBatch in chunks of at most 16383 rays; returns hit body ids and hit fractions."""
         ids = np.empty(len(starts), dtype=np.int64)
         frac = np.empty(len(starts))
         for a in range(0, len(starts), MAX_RAYS_PER_BATCH):
             b = min(a + MAX_RAYS_PER_BATCH, len(starts))
-            res = p.rayTestBatch(starts[a:b], ends[a:b], numThreads=self.config.num_threads,
-                                 physicsClientId=client)
+            res = p.rayTestBatch(
+                starts[a:b], ends[a:b], numThreads=self.config.num_threads, physicsClientId=client
+            )
             ids[a:b] = [r[0] for r in res]
             frac[a:b] = [r[2] for r in res]
         return ids, frac
 
-    def scan(self, client: int, positions: np.ndarray, headings: np.ndarray, rng: np.random.Generator,
-             ground_id: int = 0):
+    def scan(
+        self,
+        client: int,
+        positions: np.ndarray,
+        headings: np.ndarray,
+        rng: np.random.Generator,
+        ground_id: int = 0,
+    ):
         """Cast the scan of every robot. Returns body-frame hit points ``(M, 3)`` and their owner ``(M,)``.
 
         Ground returns and points below ``ground_filter_m`` are removed.
         """
         c = self.config
         n = len(positions)
-        noise = rng.standard_normal((n, self.rays_per_scan)) * c.noise_std_m if c.noise_std_m > 0 else None
+        noise = (
+            rng.standard_normal((n, self.rays_per_scan)) * c.noise_std_m
+            if c.noise_std_m > 0
+            else None
+        )
         keep = rng.random((n, self.rays_per_scan)) >= c.dropout if c.dropout > 0 else None
         rays = self.candidate_rays(positions, headings)
         owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(rays)]).astype(np.int64)
@@ -152,7 +172,9 @@ class Lidar:
             return np.zeros((0, 3)), owner
         cos, sin = np.cos(headings[owner]), np.sin(headings[owner])
         db = self._dir_body[ray]
-        dirs = np.stack([cos * db[:, 0] - sin * db[:, 1], sin * db[:, 0] + cos * db[:, 1], db[:, 2]], axis=1)
+        dirs = np.stack(
+            [cos * db[:, 0] - sin * db[:, 1], sin * db[:, 0] + cos * db[:, 1], db[:, 2]], axis=1
+        )
         origin = np.column_stack([positions[owner], np.full(len(ray), c.height_m)])
         s0, s1 = self._start[ray], self._end[ray]
         ids, frac = self._cast(client, origin + dirs * s0[:, None], origin + dirs * s1[:, None])

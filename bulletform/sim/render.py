@@ -13,13 +13,16 @@ def _view(center: np.ndarray, half_width: float):
     return view, proj
 
 
-def top_down_image(client: int, positions: np.ndarray, edges: np.ndarray, size: int = 480) -> np.ndarray:
+def top_down_image(
+    client: int, positions: np.ndarray, edges: np.ndarray, size: int = 480
+) -> np.ndarray:
     """``uint8 (size, size, 3)`` image centred on the team, edges in black."""
     center = positions.mean(axis=0)
     half = max(6.0, float(np.max(np.abs(positions - center))) + 1.5)
     view, proj = _view(center, half)
-    _, _, rgba, _, _ = p.getCameraImage(size, size, view, proj, renderer=p.ER_TINY_RENDERER,
-                                        physicsClientId=client)
+    _, _, rgba, _, _ = p.getCameraImage(
+        size, size, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=client
+    )
     img = np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[..., :3].copy()
 
     def to_px(q):  # world xy -> pixel (col, row); camera looks down with +y up

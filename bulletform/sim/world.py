@@ -16,7 +16,9 @@ from bulletform.constants import WHEEL_RADIUS_M
 URDF_DIR = Path(__file__).resolve().parent.parent / "data" / "urdf"
 ROBOT_URDF = URDF_DIR / "p3dx.urdf"
 LEFT_WHEEL, RIGHT_WHEEL = 0, 1  # joint indices in p3dx.urdf
-WHEEL_MAX_TORQUE_NM = 40.0  # motor torque limit; strong enough to track commands within a substep or two
+WHEEL_MAX_TORQUE_NM = (
+    40.0  # motor torque limit; strong enough to track commands within a substep or two
+)
 
 
 class World:
@@ -39,21 +41,34 @@ class World:
         c = self.client
         p.resetSimulation(physicsClientId=c)
         p.setGravity(0, 0, -9.81, physicsClientId=c)
-        p.setPhysicsEngineParameter(fixedTimeStep=self.physics_dt, numSubSteps=0, deterministicOverlappingPairs=1,
-                                    physicsClientId=c)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=self.physics_dt,
+            numSubSteps=0,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
         plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=c)
         self.ground = p.createMultiBody(0, plane, physicsClientId=c)
         p.changeDynamics(self.ground, -1, lateralFriction=1.0, physicsClientId=c)
         self.robots = []
         for (x, y), th, fix in zip(positions, headings, fixed, strict=True):
-            body = p.loadURDF(str(ROBOT_URDF), [float(x), float(y), WHEEL_RADIUS_M],
-                              p.getQuaternionFromEuler([0, 0, float(th)]), useFixedBase=bool(fix),
-                              flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=c)
+            body = p.loadURDF(
+                str(ROBOT_URDF),
+                [float(x), float(y), WHEEL_RADIUS_M],
+                p.getQuaternionFromEuler([0, 0, float(th)]),
+                useFixedBase=bool(fix),
+                flags=p.URDF_USE_INERTIA_FROM_FILE,
+                physicsClientId=c,
+            )
             for wheel in (LEFT_WHEEL, RIGHT_WHEEL):
                 p.changeDynamics(body, wheel, lateralFriction=1.0, physicsClientId=c)
             self.robots.append(body)
         # getBasePositionAndOrientation reports the centre of mass; keep its offset to the axle frame
-        self.com_offset = np.array(p.getDynamicsInfo(self.robots[0], -1, physicsClientId=c)[3][:2]) if self.robots else np.zeros(2)
+        self.com_offset = (
+            np.array(p.getDynamicsInfo(self.robots[0], -1, physicsClientId=c)[3][:2])
+            if self.robots
+            else np.zeros(2)
+        )
         self.set_wheel_speeds(np.zeros((len(self.robots), 2)))
         for _ in range(self.settle_substeps):  # let the robots come to rest on wheels and caster
             p.stepSimulation(physicsClientId=c)
@@ -62,9 +77,14 @@ class World:
         """Command wheel rim speeds ``(N, 2)`` ``[u_L, u_R]`` in m/s."""
         omega = np.asarray(wheel_mps, dtype=float) / WHEEL_RADIUS_M
         for body, (wl, wr) in zip(self.robots, omega, strict=True):
-            p.setJointMotorControlArray(body, [LEFT_WHEEL, RIGHT_WHEEL], p.VELOCITY_CONTROL,
-                                        targetVelocities=[wl, wr], forces=[WHEEL_MAX_TORQUE_NM] * 2,
-                                        physicsClientId=self.client)
+            p.setJointMotorControlArray(
+                body,
+                [LEFT_WHEEL, RIGHT_WHEEL],
+                p.VELOCITY_CONTROL,
+                targetVelocities=[wl, wr],
+                forces=[WHEEL_MAX_TORQUE_NM] * 2,
+                physicsClientId=self.client,
+            )
 
     def step(self) -> None:
         """Advance one control period."""
