@@ -90,6 +90,44 @@ def bench_lidar(reps: int) -> dict:
         env.close()
 
 
+def bench_env_step(steps: int) -> dict:
+    """Median wall time of ``env.step`` (LIDAR on, expert actions) and the share spent in ray casting."""
+    from bulletform.envs import FormationEnv
+    from bulletform.sim.lidar import Lidar
+
+    out = {}
+    original = Lidar._cast
+    cast_times: list[float] = []
+
+    def timed_cast(self, *args):
+        t = time.perf_counter()
+        r = original(self, *args)
+        cast_times.append(time.perf_counter() - t)
+        return r
+
+    Lidar._cast = timed_cast
+    try:
+        for n in (5, 9):
+            env = FormationEnv(num_robots=n)
+            try:
+                _, info = env.reset(seed=0)
+                cast_times.clear()
+                ts = []
+                for _ in range(steps):
+                    t = time.perf_counter()
+                    _, _, _, _, info = env.step(info["expert_action"])
+                    ts.append(time.perf_counter() - t)
+                out[str(n)] = {
+                    "median_step_ms": 1e3 * float(np.median(ts)),
+                    "ray_cast_share": float(np.sum(cast_times) / np.sum(ts)),
+                }
+            finally:
+                env.close()
+    finally:
+        Lidar._cast = original
+    return out
+
+
 def bench_gabriel(reps: int) -> dict:
     from bulletform.graph import gabriel_edges, gabriel_edges_bruteforce
 
@@ -204,6 +242,14 @@ def main(argv=None) -> int:
             f"{L['speedup_vs_full_scan']:.1f}x",
             f"{L['rays_cast_per_step']} of {L['rays_full_scan']} rays",
         ),
+        *[
+            (
+                f"env.step N={n} (LIDAR on)",
+                f"{r['median_step_ms']:.1f} ms",
+                f"{100 * r['ray_cast_share']:.0f} % in rayTestBatch",
+            )
+            for n, r in res["env_step"].items()
+        ],
         ("Gabriel graph N=1000", f"{G['n1000_ms']:.1f} ms", ""),
         *[
             (

@@ -120,3 +120,19 @@ def test_checkpoint_round_trip_and_refusals(tmp_path, rng):
     with pytest.raises(FileNotFoundError, match="shipped names"):
         load_policy(tmp_path / "missing.pt")
     assert pickle  # imported for clarity of the refused case
+
+
+def test_fast_path_equals_eager_within_1e4(rng):
+    from bulletform.policy.fast import FastPolicy
+
+    torch.manual_seed(3)
+    model = FormationPolicy()
+    model.train()
+    with torch.no_grad():  # non-trivial batch-norm statistics
+        for _ in range(3):
+            model(torch.rand(8, 1, 100, 100).lt(0.05).float(), torch.zeros(2, 0, dtype=torch.long))
+    model.eval()
+    fast = FastPolicy(model)
+    for n in (1, 5, 9):
+        occ, gso = random_team(rng, n)
+        np.testing.assert_allclose(fast.act(occ, gso), model.act_batched(occ, gso), atol=1e-4)

@@ -120,7 +120,7 @@ def run_one(trial: Trial, records_dir: str | None) -> dict:
     controller = "expert"
     if trial.controller != "expert":
         if trial.controller not in _POLICIES:
-            _POLICIES[trial.controller] = load_policy(trial.controller)
+            _POLICIES[trial.controller] = load_policy(trial.controller, fast=True)
         controller = _POLICIES[trial.controller]
         if controller.task not in (None, trial.task):
             raise ValueError(
