@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bulletform.constants import D_STAR_M, DT_S, MAX_WHEEL_SPEED_MPS, START_RADIUS_M
+from bulletform.constants import D_STAR_M
 from bulletform.envs.base import FormationEnvBase
 from bulletform.tasks import Circle
 
@@ -16,27 +16,5 @@ class CircleFormationEnv(FormationEnvBase):
     Spaces, start, info and arguments as in :class:`~bulletform.envs.formation.FormationEnv`.
     """
 
-    def __init__(
-        self,
-        d_star: float = D_STAR_M,
-        dt: float = DT_S,
-        max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
-        lidar=None,
-        render_mode: str | None = None,
-        observe: bool = True,
-        start_radius: float = START_RADIUS_M,
-        physics_hz: float = 240.0,
-        render_size: int = 480,
-        num_mobile: int = 6,
-    ):
-        super().__init__(
-            Circle(num_mobile, d_star),
-            dt=dt,
-            max_wheel_speed=max_wheel_speed,
-            lidar=lidar,
-            render_mode=render_mode,
-            observe=observe,
-            start_radius=start_radius,
-            physics_hz=physics_hz,
-            render_size=render_size,
-        )
+    def __init__(self, d_star: float = D_STAR_M, num_mobile: int = 6, **common):
+        super().__init__(Circle(num_mobile, d_star), **common)

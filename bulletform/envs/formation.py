@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numbers
 
-from bulletform.constants import D_STAR_M, DT_S, MAX_WHEEL_SPEED_MPS, START_RADIUS_M
+from bulletform.constants import D_STAR_M
 from bulletform.envs.base import FormationEnvBase
 from bulletform.tasks import Triangulation
 
@@ -65,19 +65,7 @@ class FormationEnv(FormationEnvBase):
     >>> env.close()
     """
 
-    def __init__(
-        self,
-        num_robots: int = 5,
-        d_star: float = D_STAR_M,
-        dt: float = DT_S,
-        max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
-        lidar=None,
-        render_mode: str | None = None,
-        observe: bool = True,
-        start_radius: float = START_RADIUS_M,
-        physics_hz: float = 240.0,
-        render_size: int = 480,
-    ):
+    def __init__(self, num_robots: int = 5, d_star: float = D_STAR_M, **common):
         if (
             isinstance(num_robots, bool)
             or not isinstance(num_robots, numbers.Integral)
@@ -86,14 +74,4 @@ class FormationEnv(FormationEnvBase):
             raise ValueError(f"num_robots must be an integer >= 2, got {num_robots!r}")
         if not d_star > 0:
             raise ValueError(f"d_star must be positive, got {d_star!r}")
-        super().__init__(
-            Triangulation(int(num_robots), d_star),
-            dt=dt,
-            max_wheel_speed=max_wheel_speed,
-            lidar=lidar,
-            render_mode=render_mode,
-            observe=observe,
-            start_radius=start_radius,
-            physics_hz=physics_hz,
-            render_size=render_size,
-        )
+        super().__init__(Triangulation(int(num_robots), d_star), **common)

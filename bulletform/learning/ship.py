@@ -29,7 +29,11 @@ def main(argv=None) -> int:
         raise SystemExit(f"error: {run}/policy.pt was trained for {task!r}, not {args.name!r}")
     ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
     history = json.loads(ckpt["history"])
-    summary = json.loads((run / "train_summary.json").read_text()) if (run / "train_summary.json").exists() else {}
+    summary = (
+        json.loads((run / "train_summary.json").read_text())
+        if (run / "train_summary.json").exists()
+        else {}
+    )
     info = {
         "run_dir": str(run),
         "config": ckpt["train_config"],
@@ -41,13 +45,20 @@ def main(argv=None) -> int:
         "sessions": summary.get("sessions", []),
         "total_wall_s": summary.get("total_wall_s"),
         "evaluations": [{"episode": h["episode"], **h["eval"]} for h in history if h.get("eval")],
-        "history": [{k: h[k] for k in ("episode", "beta", "loss", "length_s", "formation_error", "learner_share")}
-                    for h in history],
+        "history": [
+            {
+                k: h[k]
+                for k in ("episode", "beta", "loss", "length_s", "formation_error", "learner_share")
+            }
+            for h in history
+        ],
     }
     WEIGHTS_DIR.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run / "policy.pt", WEIGHTS_DIR / f"{args.name}.pt")
     (WEIGHTS_DIR / f"{args.name}.train.json").write_text(json.dumps(info, indent=1))
-    print(f"shipped {run}/policy.pt as {WEIGHTS_DIR / (args.name + '.pt')} ({ckpt['episode']} episodes)")
+    print(
+        f"shipped {run}/policy.pt as {WEIGHTS_DIR / (args.name + '.pt')} ({ckpt['episode']} episodes)"
+    )
     return 0
 
 
