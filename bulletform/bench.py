@@ -221,6 +221,7 @@ def main(argv=None) -> int:
     }
     for name, fn in (
         ("lidar", lambda: bench_lidar(args.reps)),
+        ("env_step", lambda: bench_env_step(args.steps)),
         ("gabriel", lambda: bench_gabriel(args.reps)),
         ("policy", lambda: bench_policy(args.reps)),
         ("closed_loop", lambda: bench_closed_loop(args.steps)),
