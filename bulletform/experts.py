@@ -101,20 +101,24 @@ class TriangulationExpert:
     def reset(self) -> None:
         self.gain.reset()
 
-    def velocity(self, positions: np.ndarray, error: float | None = None) -> np.ndarray:
-        """Eq. (7) velocities (N, 2) m/s; ``error`` is E_g/d* (computed here when None)."""
+    def velocity(
+        self, positions: np.ndarray, error: float | None = None, gabriel=None
+    ) -> np.ndarray:
+        """Eq. (7) velocities (N, 2) m/s; ``error`` is E_g/d* (computed here when None); ``gabriel`` reuses edges."""
         p = check_team(positions)
-        edges = gabriel_edges(p)
+        edges = gabriel_edges(p) if gabriel is None else gabriel
         if error is None:
             d = np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1)
             error = float(np.mean(np.abs(d - self.d_star))) / self.d_star
         return distance_gradient_law(p, edges, self.d_star, self.gain(error))
 
     def __call__(
-        self, positions, headings, landmark_mask=None, error: float | None = None
+        self, positions, headings, landmark_mask=None, error: float | None = None, gabriel=None
     ) -> np.ndarray:
         check_team(positions, headings)
-        return to_wheel_action(self.velocity(positions, error), headings, self.max_wheel_speed)
+        return to_wheel_action(
+            self.velocity(positions, error, gabriel), headings, self.max_wheel_speed
+        )
 
 
 class CircleExpert:
@@ -139,13 +143,13 @@ class CircleExpert:
     def reset(self) -> None:
         self.gain.reset()
 
-    def velocity(self, positions, landmark_mask, error: float) -> np.ndarray:
+    def velocity(self, positions, landmark_mask, error: float, gabriel=None) -> np.ndarray:
         p = check_team(positions)
         mask = np.asarray(landmark_mask, dtype=bool)
         centre = p[mask][0]
         mobile = np.flatnonzero(~mask)
         scale = self.gain(error)
-        edges = gabriel_edges(p)
+        edges = gabriel_edges(p) if gabriel is None else gabriel
         edges = edges[
             ~mask[edges[:, 0]] & ~mask[edges[:, 1]]
         ]  # the landmark enters via the K_l term
@@ -156,10 +160,12 @@ class CircleExpert:
         v[mask] = 0.0
         return v
 
-    def __call__(self, positions, headings, landmark_mask, error: float) -> np.ndarray:
+    def __call__(
+        self, positions, headings, landmark_mask, error: float, gabriel=None
+    ) -> np.ndarray:
         check_team(positions, headings)
         act = to_wheel_action(
-            self.velocity(positions, landmark_mask, error), headings, self.max_wheel_speed
+            self.velocity(positions, landmark_mask, error, gabriel), headings, self.max_wheel_speed
         )
         act[np.asarray(landmark_mask, dtype=bool)] = 0.0
         return act
@@ -201,7 +207,9 @@ class LineExpert:
         v[inner] = self.k * (p[chain[:-2]] + p[chain[2:]] - 2 * p[inner])
         return v
 
-    def __call__(self, positions, headings, landmark_mask, error: float = 0.0) -> np.ndarray:
+    def __call__(
+        self, positions, headings, landmark_mask, error: float = 0.0, gabriel=None
+    ) -> np.ndarray:
         check_team(positions, headings)
         act = to_wheel_action(
             self.velocity(positions, landmark_mask), headings, self.max_wheel_speed

@@ -42,12 +42,15 @@ class Task:
     def reference_length(self) -> float:
         return self.d_star
 
-    def target_edges(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def target_edges(
+        self, positions: np.ndarray, gabriel: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Target edges ``(E, 2)`` and lengths ``(E,)`` m; ``gabriel`` reuses already computed Gabriel edges."""
         raise NotImplementedError
 
-    def formation_error(self, positions: np.ndarray) -> float:
+    def formation_error(self, positions: np.ndarray, gabriel: np.ndarray | None = None) -> float:
         p = check_team(positions)
-        edges, targets = self.target_edges(p)
+        edges, targets = self.target_edges(p, gabriel)
         return float(np.mean(edge_error(p, edges, targets)) / self.reference_length)
 
     def make_expert(self, max_wheel_speed: float):
@@ -59,8 +62,8 @@ class Triangulation(Task):
 
     name = "triangulation"
 
-    def target_edges(self, positions):
-        e = gabriel_edges(positions)
+    def target_edges(self, positions, gabriel=None):
+        e = gabriel_edges(positions) if gabriel is None else gabriel
         return e, np.full(len(e), self.d_star)
 
     def make_expert(self, max_wheel_speed):
@@ -85,7 +88,7 @@ class Line(Task):
     def reference_length(self):
         return self.length / (self.num_mobile + 1)
 
-    def target_edges(self, positions):
+    def target_edges(self, positions, gabriel=None):
         chain = line_chain(positions, self.landmark_mask)
         e = np.stack([chain[:-1], chain[1:]], axis=1)
         return e, np.full(len(e), self.reference_length)
@@ -107,7 +110,7 @@ class Circle(Task):
         super().__init__(num_mobile, d_star)
         self.landmarks = np.zeros((1, 2))
 
-    def target_edges(self, positions):
+    def target_edges(self, positions, gabriel=None):
         p = np.asarray(positions, dtype=float)
         centre_idx = self.num_mobile
         mobile = np.arange(self.num_mobile)

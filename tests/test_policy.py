@@ -1,5 +1,3 @@
-import pickle
-
 import numpy as np
 import pytest
 import torch
@@ -119,7 +117,6 @@ def test_checkpoint_round_trip_and_refusals(tmp_path, rng):
         load_policy(other)
     with pytest.raises(FileNotFoundError, match="shipped names"):
         load_policy(tmp_path / "missing.pt")
-    assert pickle  # imported for clarity of the refused case
 
 
 def test_fast_path_equals_eager_within_1e4(rng):

@@ -2,7 +2,6 @@
 
 import json
 
-import numpy as np
 import pytest
 import torch
 
@@ -81,4 +80,3 @@ def test_run_dir_and_resume_refusals(tmp_path, capsys):
     other.mkdir()
     (other / "something").write_text("x")
     assert main(["--config", SMOKE, "--run-dir", str(other)]) == 2
-    assert np.True_

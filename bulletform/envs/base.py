@@ -174,8 +174,8 @@ class FormationEnvBase(gym.Env):
         gso = np.zeros((self.num_robots, self.num_robots), dtype=np.float32)
         gso[edges[:, 0], edges[:, 1]] = 1.0
         gso[edges[:, 1], edges[:, 0]] = 1.0
-        error = self.task.formation_error(pos)
-        expert = self.expert(pos, head, self.landmark_mask, error)
+        error = self.task.formation_error(pos, gabriel=edges)
+        expert = self.expert(pos, head, self.landmark_mask, error, gabriel=edges)
         if self.observe:
             maps = self.lidar.occupancy_maps(
                 self.world.client, pos, head, self.np_random, self.world.ground
