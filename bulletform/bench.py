@@ -54,9 +54,12 @@ def bench_lidar(reps: int) -> dict:
         lidar, client = env.lidar, env.world.client
         rng = np.random.default_rng(0)
         pipeline = _median_time(
-            lambda: lidar.occupancy_maps(client, pos, head, rng, env.world.ground), reps
+            lambda: lidar.occupancy_maps(
+                client, pos, head, rng, env.world.ground, env.world.body_boxes()
+            ),
+            reps,
         )
-        rays = lidar.candidate_rays(pos, head)
+        cast = lidar.segments(pos, head, env.world.body_boxes())[1]
         # bare full scan: the same 9 x 14400 rays, rayTestBatch only
         full = lidar.__class__(lidar.config.__class__(culling=False))
         owner = np.repeat(np.arange(9), full.rays_per_scan)
@@ -82,7 +85,7 @@ def bench_lidar(reps: int) -> dict:
             "maps_per_s": 9 / pipeline,
             "full_scan_maps_per_s": 9 / bare_t,
             "speedup_vs_full_scan": bare_t / pipeline,
-            "rays_cast_per_step": int(sum(len(r) for r in rays)),
+            "rays_cast_per_step": int(len(cast)),
             "rays_full_scan": int(len(a)),
             "full_scan_rays_per_s": len(a) / bare_t,
         }

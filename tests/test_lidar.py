@@ -10,7 +10,7 @@ from bulletform.sim.world import World
 NOISELESS = dict(noise_std_m=0.0)
 
 
-def scan_maps(positions, headings, culling=True, seed=0, **cfg):
+def scan_maps(positions, headings, culling=True, seed=0, boxes=True, **cfg):
     world = World()
     try:
         world.build(
@@ -21,7 +21,12 @@ def scan_maps(positions, headings, culling=True, seed=0, **cfg):
         pos, head = world.poses()
         lidar = Lidar(LidarConfig(culling=culling, **cfg))
         return lidar.occupancy_maps(
-            world.client, pos, head, np.random.default_rng(seed), world.ground
+            world.client,
+            pos,
+            head,
+            np.random.default_rng(seed),
+            world.ground,
+            world.body_boxes() if boxes else None,
         )
     finally:
         world.close()
@@ -81,10 +86,47 @@ def test_culling_equals_full_scan(noise, rng):
     # touching robots, and a robot right at the range limit
     scenes.append((np.array([[0.0, 0.0], [0.62, 0.0], [0.0, 0.63]]), np.array([0.0, 1.0, 2.0])))
     scenes.append((np.array([[0.0, 0.0], [10.1, 0.0], [-9.9, 0.5]]), np.array([0.0, 3.0, 0.2])))
+    scenes += [random_scene(rng, 12) for _ in range(2)]  # crowded: many boxes per ray
+    returns = 0
     for pos, head in scenes:
         full = scan_maps(pos, head, culling=False, noise_std_m=noise, seed=3)
         fast = scan_maps(pos, head, culling=True, noise_std_m=noise, seed=3)
+        cyl = scan_maps(pos, head, culling=True, noise_std_m=noise, seed=3, boxes=False)
+        returns += full.sum()
         assert np.array_equal(full, fast)
+        assert np.array_equal(full, cyl)
+    assert returns > 1000
+
+
+def test_culling_follows_tilted_robots():
+    """Oriented boxes use the full 3-D pose: a robot rolled by 25 deg and pitched by 15 deg."""
+    import pybullet as p
+
+    world = World()
+    try:
+        world.build(np.array([[0.0, 0.0], [1.5, 0.2], [-0.5, 2.0]]), np.zeros(3), np.zeros(3, bool))
+        for body, rpy in zip(world.robots[1:], [(0.44, 0.0, 0.7), (0.0, 0.26, -1.2)], strict=True):
+            xyz, _ = p.getBasePositionAndOrientation(body, physicsClientId=world.client)
+            p.resetBasePositionAndOrientation(
+                body,
+                [xyz[0], xyz[1], 0.2],
+                p.getQuaternionFromEuler(rpy),
+                physicsClientId=world.client,
+            )
+        pos, head = world.poses()
+        maps = {}
+        for culling in (False, True):
+            lidar = Lidar(LidarConfig(culling=culling, noise_std_m=0.0))
+            maps[culling] = lidar.occupancy_maps(
+                world.client, pos, head, np.random.default_rng(0), world.ground, world.body_boxes()
+            )
+        assert maps[False][0].sum() > 0
+        assert np.array_equal(maps[False], maps[True])
+        # and culling really casts fewer rays than the full scan
+        owner, *_ = Lidar().segments(pos, head, world.body_boxes())
+        assert 0 < len(owner) < 0.2 * 3 * Lidar().rays_per_scan
+    finally:
+        world.close()
 
 
 def test_dropout_removes_returns():

@@ -178,7 +178,12 @@ class FormationEnvBase(gym.Env):
         expert = self.expert(pos, head, self.landmark_mask, error, gabriel=edges)
         if self.observe:
             maps = self.lidar.occupancy_maps(
-                self.world.client, pos, head, self.np_random, self.world.ground
+                self.world.client,
+                pos,
+                head,
+                self.np_random,
+                self.world.ground,
+                self.world.body_boxes(),
             )
         else:
             maps = self._zero_maps.copy()

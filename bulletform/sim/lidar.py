@@ -2,10 +2,11 @@
 
 A scan has ``n_rings`` elevation rings x ``360 / azimuth_resolution`` azimuths, fixed to the robot
 body. Rays start ``min_range_m`` (horizontally) from the sensor axis, outside the robot's own
-footprint, so a robot never sees itself. Culling casts only the rays whose (azimuth, elevation)
-can reach another robot's bounding cylinder; every other ray can only hit the ground (removed by
-the height filter) or nothing, so the maps equal the full scan's. Noise and dropout are drawn
-for every ray of the full scan, so culling does not change the random stream either.
+footprint, so a robot never sees itself. Culling is exact: it casts only the rays that pass
+through another robot's oriented bounding box before meeting the ground plane, each ending at
+its last box exit; every other ray, and every ray beyond that point, can only hit the ground
+(removed by the height filter) or nothing, so the maps equal the full scan's. Noise and dropout
+are drawn for every ray of the full scan, so culling does not change the random stream either.
 """
 
 from __future__ import annotations
@@ -62,6 +63,33 @@ class LidarConfig:
         return asdict(self)
 
 
+@dataclass(frozen=True)
+class BodyBoxes:
+    """Oriented bounding boxes of the robots, for culling: box ``k`` is ``centres[k] + rotations[k] @ q``
+    for ``lo <= q <= hi``. ``centres (N, 3)`` m, ``rotations (N, 3, 3)`` body to world, ``lo, hi (3,)`` m."""
+
+    centres: np.ndarray
+    rotations: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    def corners(self) -> np.ndarray:
+        """World coordinates ``(N, 8, 3)`` of every box's corners."""
+        q = np.array(np.meshgrid(*zip(self.lo, self.hi, strict=True), indexing="ij")).reshape(3, 8)
+        return self.centres[:, None, :] + np.einsum("nab,bk->nka", self.rotations, q)
+
+    @classmethod
+    def cylinders(cls, positions: np.ndarray, radius_m: float, top_m: float) -> BodyBoxes:
+        """World-aligned boxes around upright bounding cylinders at ``positions (N, 2)``."""
+        n = len(positions)
+        return cls(
+            np.column_stack([positions, np.zeros(n)]),
+            np.broadcast_to(np.eye(3), (n, 3, 3)),
+            np.array([-radius_m, -radius_m, -0.01]),
+            np.array([radius_m, radius_m, top_m]),
+        )
+
+
 class Lidar:
     """Scans all robots of a :class:`~bulletform.sim.world.World` at once and builds occupancy maps."""
 
@@ -86,48 +114,133 @@ class Lidar:
         self._az = az
         self._start = c.min_range_m / np.cos(el)
         self._end = np.full_like(el, c.range_m)
+        # where a ray meets the ground plane z = 0, if before range_m
+        with np.errstate(divide="ignore"):
+            ground = np.where(el < 0, c.height_m / np.sin(-el), np.inf)
+        self._ground_end = np.minimum(self._end, ground)
 
     # ---- which rays to cast -------------------------------------------------------------
-    def candidate_rays(self, positions: np.ndarray, headings: np.ndarray) -> list[np.ndarray]:
-        """For each robot, the ray indices that can hit another robot (all rays if culling is off)."""
+    def _pair_rectangles(self, positions: np.ndarray, headings: np.ndarray, boxes: BodyBoxes):
+        """Ring x azimuth index rectangles that can reach another robot's box.
+
+        Each box is bounded by an upright cylinder around its corners (so tilted or lifted
+        robots are covered). Returns arrays over (observer i, target j) pairs:
+        ``i, j, ring_lo, n_rings, az_lo, n_az``.
+        """
+        c = self.config
+        n = len(positions)
+        res = 2 * np.pi / self.n_azimuth
+        h0 = c.height_m
+        corners = boxes.corners()  # (N, 8, 3)
+        centre = corners[:, :, :2].mean(axis=1)
+        radius = np.linalg.norm(corners[:, :, :2] - centre[:, None], axis=-1).max(axis=1)
+        z_lo = np.maximum(corners[:, :, 2].min(axis=1), 0.0)  # rays end at the ground
+        z_hi = corners[:, :, 2].max(axis=1)
+        diff = centre[None, :, :] - positions[:, None, :]  # [i, j] = c_j - p_i
+        dist = np.linalg.norm(diff, axis=-1)
+        ii, jj = np.nonzero((dist - radius[None] <= c.range_m) & ~np.eye(n, dtype=bool))
+        d, rb = dist[ii, jj], radius[jj]
+        bearing = np.arctan2(diff[ii, jj, 1], diff[ii, jj, 0]) - headings[ii]
+        inside = d <= rb  # the sensor is inside the bounding cylinder: every ray may hit
+        half = np.arcsin(np.minimum(rb / np.maximum(d, 1e-9), 1.0))
+        az_lo = np.floor((bearing - half) / res).astype(np.int64)
+        n_az = np.ceil((bearing + half) / res).astype(np.int64) - az_lo + 1
+        near, far = np.maximum(d - rb, 1e-3), d + rb
+        lo, hi = z_lo[jj] - h0, z_hi[jj] - h0  # heights relative to the sensor
+        tan_lo = lo / np.where(lo < 0, near, far)
+        tan_hi = hi / np.where(hi > 0, near, far)
+        t = np.tan(self.elevations)  # increasing
+        ring_lo = np.searchsorted(t, tan_lo - 1e-9, side="left")
+        n_rings = np.searchsorted(t, tan_hi + 1e-9, side="right") - ring_lo
+        az_lo[inside], n_az[inside] = 0, self.n_azimuth
+        ring_lo[inside], n_rings[inside] = 0, c.n_rings
+        n_az = np.minimum(n_az, self.n_azimuth)
+        keep = n_rings > 0
+        return ii[keep], jj[keep], ring_lo[keep], n_rings[keep], az_lo[keep], n_az[keep]
+
+    def candidate_rays(
+        self, positions: np.ndarray, headings: np.ndarray, boxes: BodyBoxes | None = None
+    ) -> list[np.ndarray]:
+        """For each robot, the ray indices whose (azimuth, elevation) can reach another robot's
+        bounding cylinder (all rays if culling is off). A superset of the rays :meth:`scan` casts."""
         n = len(positions)
         if not self.config.culling:
             return [np.arange(self.rays_per_scan) for _ in range(n)]
+        if boxes is None:
+            boxes = BodyBoxes.cylinders(positions, self.body_radius_m, self.body_top_m)
+        ii, jj, *rect = self._pair_rectangles(positions, headings, boxes)
+        pair, ray = self._expand(ii, jj, *rect)
+        key = np.unique(ii[pair] * self.rays_per_scan + ray)
+        return [
+            r - i * self.rays_per_scan
+            for i, r in enumerate(
+                np.split(key, np.searchsorted(key, np.arange(1, n) * self.rays_per_scan))
+            )
+        ]
+
+    def _expand(self, ii, jj, ring_lo, n_rings, az_lo, n_az):
+        """All (pair, ray index) couples inside the pair rectangles, observer-major."""
+        count = n_rings * n_az
+        pair = np.repeat(np.arange(len(count)), count)
+        q = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+        ring = ring_lo[pair] + q // n_az[pair]
+        az = (az_lo[pair] + q % n_az[pair]) % self.n_azimuth
+        return pair, ring * self.n_azimuth + az
+
+    def segments(self, positions, headings, boxes: BodyBoxes | None = None):
+        """The ray segments to cast: ``owner, ray, start_m, end_m`` (distances along each ray).
+
+        Full scan (culling off): every ray from ``min_range_m`` to ``range_m``. Culling keeps only
+        the rays that pass through another robot's oriented bounding box before they reach the
+        ground plane, and ends each at its last box exit (or the ground): beyond that a ray can
+        meet nothing but the ground (whose returns are removed) or empty space, so the returned
+        points are those of the full scan. The start stays at ``min_range_m``: Bullet's
+        ray-vs-convex result moves by up to centimetres when the start moves, but by < 1e-12 m
+        when only the end does.
+        """
         c = self.config
-        res = 2 * np.pi / self.n_azimuth
-        diff = positions[None, :, :] - positions[:, None, :]  # [i, j] = p_j - p_i
-        dist = np.linalg.norm(diff, axis=-1)
-        bearing = np.arctan2(diff[..., 1], diff[..., 0]) - headings[:, None]
-        out = []
-        rb, h0, top = self.body_radius_m, c.height_m, self.body_top_m
-        for i in range(n):
-            sel = []
-            for j in range(n):
-                if j == i or dist[i, j] - rb > c.range_m:
-                    continue
-                d = dist[i, j]
-                near = max(d - rb, 1e-3)
-                far = d + rb
-                if d <= rb:
-                    lo_az, hi_az = 0.0, 2 * np.pi - res
-                    ring_mask = np.ones(c.n_rings, dtype=bool)
-                else:
-                    half = np.arcsin(rb / d)
-                    lo_az, hi_az = bearing[i, j] - half, bearing[i, j] + half
-                    tan_lo = (0.0 - h0) / near
-                    tan_hi = (top - h0) / (near if top > h0 else far)
-                    t = np.tan(self.elevations)
-                    ring_mask = (t >= tan_lo - 1e-9) & (t <= tan_hi + 1e-9)
-                rings = np.flatnonzero(ring_mask)
-                if len(rings) == 0:
-                    continue
-                k = (
-                    np.arange(int(np.floor(lo_az / res)), int(np.ceil(hi_az / res)) + 1)
-                    % self.n_azimuth
-                )
-                sel.append((rings[:, None] * self.n_azimuth + k[None, :]).ravel())
-            out.append(np.unique(np.concatenate(sel)) if sel else np.zeros(0, dtype=np.int64))
-        return out
+        n = len(positions)
+        if not c.culling:
+            owner = np.repeat(np.arange(n), self.rays_per_scan)
+            ray = np.tile(np.arange(self.rays_per_scan), n)
+            return owner, ray, self._start[ray], self._end[ray]
+        if boxes is None:
+            boxes = BodyBoxes.cylinders(positions, self.body_radius_m, self.body_top_m)
+        ii, jj, *rect = self._pair_rectangles(positions, headings, boxes)
+        pair, ray = self._expand(ii, jj, *rect)
+        # per pair: observer body frame -> target box frame, and the sensor origin in the box frame
+        ch, sh = np.cos(headings[ii]), np.sin(headings[ii])
+        rz = np.zeros((len(ii), 3, 3))
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = ch, -sh, sh, ch, 1.0
+        rot_t = boxes.rotations[jj].transpose(0, 2, 1)
+        m = rot_t @ rz
+        origin = np.column_stack([positions[ii], np.full(len(ii), c.height_m)])
+        ol = np.einsum("kab,kb->ka", rot_t, origin - boxes.centres[jj])
+        db = self._dir_body[ray]
+        t_enter = self._start[ray]
+        t_exit = self._ground_end[ray]
+        for axis in range(3):  # slab test along the ray parameter (metres)
+            dl = (
+                m[pair, axis, 0] * db[:, 0]
+                + m[pair, axis, 1] * db[:, 1]
+                + m[pair, axis, 2] * db[:, 2]
+            )
+            dl[dl == 0] = 1e-300  # parallel: +-inf bounds keep or drop the ray correctly
+            o_a = ol[pair, axis]
+            t1 = (boxes.lo[axis] - o_a) / dl
+            t2 = (boxes.hi[axis] - o_a) / dl
+            t_enter = np.maximum(t_enter, np.minimum(t1, t2))
+            t_exit = np.minimum(t_exit, np.maximum(t1, t2))
+        hit = t_enter < t_exit
+        key = ii[pair[hit]] * self.rays_per_scan + ray[hit]
+        t_exit = t_exit[hit]
+        order = np.argsort(key, kind="stable")
+        key, t_exit = key[order], t_exit[order]
+        first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key[:0]
+        end = np.maximum.reduceat(t_exit, first) if len(first) else t_exit[:0]
+        key = key[first]
+        ray = key % self.rays_per_scan
+        return key // self.rays_per_scan, ray, self._start[ray], end
 
     # ---- casting ------------------------------------------------------------------------
     def _cast(
@@ -152,10 +265,13 @@ class Lidar:
         headings: np.ndarray,
         rng: np.random.Generator,
         ground_id: int = 0,
+        boxes: BodyBoxes | None = None,
     ):
         """Cast the scan of every robot. Returns body-frame hit points ``(M, 3)`` and their owner ``(M,)``.
 
-        Ground returns and points below ``ground_filter_m`` are removed.
+        ``boxes``: the robots' oriented bounding boxes (:meth:`World.body_boxes`) for culling;
+        without them a box around each robot's bounding cylinder is used. Ground returns and
+        points below ``ground_filter_m`` are removed.
         """
         c = self.config
         n = len(positions)
@@ -165,9 +281,7 @@ class Lidar:
             else None
         )
         keep = rng.random((n, self.rays_per_scan)) >= c.dropout if c.dropout > 0 else None
-        rays = self.candidate_rays(positions, headings)
-        owner = np.concatenate([np.full(len(r), i) for i, r in enumerate(rays)]).astype(np.int64)
-        ray = np.concatenate(rays).astype(np.int64)
+        owner, ray, s0, s1 = self.segments(positions, headings, boxes)
         if len(ray) == 0:
             return np.zeros((0, 3)), owner
         cos, sin = np.cos(headings[owner]), np.sin(headings[owner])
@@ -176,7 +290,6 @@ class Lidar:
             [cos * db[:, 0] - sin * db[:, 1], sin * db[:, 0] + cos * db[:, 1], db[:, 2]], axis=1
         )
         origin = np.column_stack([positions[owner], np.full(len(ray), c.height_m)])
-        s0, s1 = self._start[ray], self._end[ray]
         ids, frac = self._cast(client, origin + dirs * s0[:, None], origin + dirs * s1[:, None])
         hit = (ids >= 0) & (ids != ground_id)
         if keep is not None:
@@ -190,7 +303,9 @@ class Lidar:
         hit &= pts[:, 2] >= c.ground_filter_m
         return pts[hit], owner[hit]
 
-    def occupancy_maps(self, client, positions, headings, rng, ground_id: int = 0) -> np.ndarray:
+    def occupancy_maps(
+        self, client, positions, headings, rng, ground_id: int = 0, boxes: BodyBoxes | None = None
+    ) -> np.ndarray:
         """``uint8 (N, 100, 100)`` egocentric maps, each from that robot's own returns only."""
-        pts, owner = self.scan(client, positions, headings, rng, ground_id)
+        pts, owner = self.scan(client, positions, headings, rng, ground_id, boxes)
         return occupancy_maps(pts[:, :2], owner, len(positions), MAP_SIZE, RESOLUTION_M)

@@ -6,6 +6,7 @@ with ``round(physics_hz * dt)`` substeps per control period.
 
 from __future__ import annotations
 
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +20,34 @@ LEFT_WHEEL, RIGHT_WHEEL = 0, 1  # joint indices in p3dx.urdf
 WHEEL_MAX_TORQUE_NM = (
     40.0  # motor torque limit; strong enough to track commands within a substep or two
 )
+
+
+@cache
+def robot_local_bounds(margin_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds ``lo, hi (3,)`` m of every collision shape of the robot in its base (COM) frame.
+
+    Measured once per process from the link AABBs of a robot at rest pose in a scratch client,
+    widened by ``margin_m`` (wheels spin: their 32-gon outline moves by < 1 mm).
+    """
+    c = p.connect(p.DIRECT)
+    try:
+        body = p.loadURDF(
+            str(ROBOT_URDF),
+            [0, 0, WHEEL_RADIUS_M],
+            useFixedBase=True,
+            flags=p.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=c,
+        )
+        base = np.array(p.getBasePositionAndOrientation(body, physicsClientId=c)[0])
+        boxes = [
+            p.getAABB(body, link, physicsClientId=c)
+            for link in range(-1, p.getNumJoints(body, physicsClientId=c))
+        ]
+    finally:
+        p.disconnect(physicsClientId=c)
+    lo = np.min([b[0] for b in boxes], axis=0) - base - margin_m
+    hi = np.max([b[1] for b in boxes], axis=0) - base + margin_m
+    return lo, hi
 
 
 class World:
@@ -105,6 +134,20 @@ class World:
         pos[:, 0] -= c * ox - s * oy
         pos[:, 1] -= s * ox + c * oy
         return pos, yaw
+
+    def body_boxes(self):
+        """Oriented bounding boxes of all robots (:class:`~bulletform.sim.lidar.BodyBoxes`), for culling."""
+        from bulletform.sim.lidar import BodyBoxes
+
+        n = len(self.robots)
+        centres = np.empty((n, 3))
+        rot = np.empty((n, 3, 3))
+        for k, body in enumerate(self.robots):
+            xyz, q = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            centres[k] = xyz
+            rot[k] = np.reshape(p.getMatrixFromQuaternion(q), (3, 3))
+        lo, hi = robot_local_bounds()
+        return BodyBoxes(centres, rot, lo, hi)
 
     def close(self) -> None:
         if self.client is not None and self.client >= 0:
