@@ -2,6 +2,7 @@
 PY      := .venv/bin/python
 STAMP   := .venv/.installed
 THREADS ?= 2
+EXTRAS  ?= dev,pettingzoo
 
 .PHONY: install test lint train eval bench clean
 
@@ -10,7 +11,7 @@ install: $(STAMP)
 $(STAMP): pyproject.toml constraints-cpu.txt
 	test -x $(PY) || python3 -m venv .venv
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints-cpu.txt -e ".[dev,pettingzoo]"
+	$(PY) -m pip install -q -c constraints-cpu.txt -e ".[$(EXTRAS)]"
 	touch $(STAMP)
 
 test: $(STAMP)

@@ -57,6 +57,18 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--resume", action="store_true", help="keep finished trials in --out and run the rest"
     )
+    ap.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="local worker processes, or one Ray task per trial (pip install 'bulletform[ray]')",
+    )
+    ap.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address HOST:PORT (default: start a local Ray with --workers CPUs); "
+        "policies must be shipped names or paths every node can read",
+    )
     ap.add_argument("--no-figures", action="store_true", help="skip PNG/GIF figures")
     return ap
 
@@ -79,7 +91,7 @@ def one_off(args) -> int:
     out = Path(
         args.out or f"reports/oneoff-{args.task}-{'expert' if ctrl == 'expert' else 'learned'}"
     )
-    rows = run_trials(trials, out, args.workers, args.resume)
+    rows = run_trials(trials, out, args.workers, args.resume, args.backend, args.address)
     ge = 100 * np.array([r["group_error"] for r in rows])
 
     def med(key):
@@ -139,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out or f"reports/{Path(args.config).stem}")
     t0 = time.time()
-    rows = run_trials(trials, out, args.workers, args.resume)
+    rows = run_trials(trials, out, args.workers, args.resume, args.backend, args.address)
     wall = time.time() - t0
     text = write_summary(
         rows,

@@ -25,6 +25,21 @@ def test_results_do_not_depend_on_worker_count(tmp_path):
     assert strip(one) == strip(two)
 
 
+def test_ray_backend_gives_the_local_results(tmp_path):
+    pytest.importorskip("ray")
+    local = run_trials(EXPERT_TRIALS, tmp_path / "local", workers=1)
+    ray_rows = run_trials(EXPERT_TRIALS, tmp_path / "ray", workers=2, backend="ray")
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "record"} for r in rows]  # noqa: E731
+    assert strip(local) == strip(ray_rows)
+    # records come back from the Ray workers and are written by the driver
+    assert (tmp_path / "ray" / "records" / ray_rows[0]["record"]).exists()
+
+
+def test_unknown_backend_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="backend"):
+        run_trials(EXPERT_TRIALS, tmp_path, workers=1, backend="slurm")
+
+
 def test_resume_keeps_finished_trials(tmp_path):
     out = tmp_path / "r"
     run_trials(EXPERT_TRIALS[:2], out, workers=1)

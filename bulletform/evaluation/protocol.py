@@ -1,7 +1,9 @@
 """Evaluation protocol: a TOML config → a list of trials, run in worker processes, results streamed to disk.
 
 Each trial has its own seed (``base_seed + index``), so results do not depend on the number of
-workers. Finished trials are appended to ``trials.jsonl`` as they complete; ``--resume`` skips them.
+workers. Trials run in local worker processes or, with ``backend="ray"``, as Ray tasks on a
+cluster (each task returns its result and episode record to the driver, which writes them).
+Finished trials are appended to ``trials.jsonl`` as they complete; ``--resume`` skips them.
 """
 
 from __future__ import annotations
@@ -109,8 +111,11 @@ def build_trials(cfg: dict) -> list[Trial]:
 _POLICIES: dict = {}
 
 
-def run_one(trial: Trial, records_dir: str | None) -> dict:
-    """Worker entry: run one trial; policies are loaded once per process."""
+def run_one(trial: Trial) -> tuple[dict, object]:
+    """Worker entry: run one trial; policies are loaded once per process.
+
+    Returns the result row and the episode record (or None); the caller writes the record.
+    """
     import torch
 
     from bulletform.evaluation.rollout import run_trial
@@ -130,11 +135,49 @@ def run_one(trial: Trial, records_dir: str | None) -> dict:
         trial.task, controller, trial.num_robots, trial.seed, trial.duration_s, record=trial.record
     )
     rec = res.pop("record", None)
-    if rec is not None and records_dir:
-        name = f"{trial.group}_{trial.task}_{'expert' if trial.controller == 'expert' else 'learned'}_N{res['num_robots']}_s{trial.seed}.npz"
-        rec.save(Path(records_dir) / name)
-        res["record"] = name
-    return {**asdict(trial), **res, "key": trial.key}
+    return {**asdict(trial), **res, "key": trial.key}, rec
+
+
+def _save_record(row: dict, rec, records_dir: Path) -> dict:
+    if rec is not None:
+        who = "expert" if row["controller"] == "expert" else "learned"
+        name = f"{row['group']}_{row['task']}_{who}_N{row['num_robots']}_s{row['seed']}.npz"
+        rec.save(records_dir / name)
+        row["record"] = name
+    return row
+
+
+def _local_results(todo: list[Trial], workers: int):
+    if workers == 1:
+        yield from (run_one(t) for t in todo)
+        return
+    with ProcessPoolExecutor(workers) as pool:
+        futures = [pool.submit(run_one, t) for t in todo]
+        for f in as_completed(futures):
+            yield f.result()
+
+
+def _ray_results(todo: list[Trial], workers: int, address: str | None):
+    """Each trial a Ray task (1 CPU). ``address=None`` starts a local Ray with ``workers`` CPUs."""
+    try:
+        import ray
+    except ImportError as e:
+        raise RuntimeError("the ray backend needs Ray: pip install 'bulletform[ray]'") from e
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1)(run_one)
+        pending = [task.remote(t) for t in todo]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        if started:
+            ray.shutdown()
 
 
 def check_policies(trials: list[Trial]) -> None:
@@ -148,10 +191,23 @@ def check_policies(trials: list[Trial]) -> None:
 
 
 def run_trials(
-    trials: list[Trial], out_dir: Path, workers: int, resume: bool = False
+    trials: list[Trial],
+    out_dir: Path,
+    workers: int,
+    resume: bool = False,
+    backend: str = "local",
+    address: str | None = None,
 ) -> list[dict]:
+    """Run ``trials`` (skipping those already in ``trials.jsonl`` with ``resume``); rows in trial order.
+
+    ``backend``: ``"local"`` (``workers`` processes) or ``"ray"`` (Ray tasks; ``address`` of a
+    running cluster, or None for a local Ray with ``workers`` CPUs).
+    """
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "records").mkdir(exist_ok=True)
+    records = out_dir / "records"
+    records.mkdir(exist_ok=True)
     path = out_dir / "trials.jsonl"
     done: dict[str, dict] = {}
     if resume and path.exists():
@@ -164,24 +220,17 @@ def run_trials(
     elif path.exists():
         path.unlink()
     todo = [t for t in trials if t.key not in done]
+    results = (
+        _ray_results(todo, workers, address) if backend == "ray" else _local_results(todo, workers)
+    )
     with (
         open(path, "a") as fh,
         tqdm(total=len(trials), initial=len(trials) - len(todo), desc="trials") as bar,
     ):
-        if workers == 1:
-            results = (run_one(t, str(out_dir / "records")) for t in todo)
-            for row in results:
-                fh.write(json.dumps(row) + "\n")
-                fh.flush()
-                done[row["key"]] = row
-                bar.update(1)
-        else:
-            with ProcessPoolExecutor(workers) as pool:
-                futures = [pool.submit(run_one, t, str(out_dir / "records")) for t in todo]
-                for f in as_completed(futures):
-                    row = f.result()
-                    fh.write(json.dumps(row) + "\n")
-                    fh.flush()
-                    done[row["key"]] = row
-                    bar.update(1)
+        for row, rec in results:
+            row = _save_record(row, rec, records)
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            done[row["key"]] = row
+            bar.update(1)
     return [done[t.key] for t in trials]
