@@ -142,6 +142,26 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     return text
 
 
+def _box_figure(groups: list[tuple[str, list[dict]]], xlabel: str, title: str, path: Path) -> str:
+    """Box plots of Ē_g/d* (%) and T_converge(5 %) (s), one box per labelled group of trials."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, key, scale, label in (
+        (axes[0], "group_error", 100.0, "Ē_g/d* (%)"),
+        (axes[1], "t_converge_5", 1.0, "T_converge 5 % (s)"),
+    ):
+        data = [[r[key] * scale for r in rows if r[key] is not None] for _, rows in groups]
+        ax.boxplot([v or [np.nan] for v in data], tick_labels=[g for g, _ in groups])
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path.name
+
+
 def write_figures(results: list[dict], out_dir: Path) -> list[str]:
     import matplotlib
 
@@ -152,52 +172,26 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
 
     made = []
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
-    # Fig. 5: box plots by N
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, key, label in (
-        (axes[0], "group_error", "Ē_g/d* (%)"),
-        (axes[1], "t_converge_5", "T_converge 5 % (s)"),
-    ):
-        data, ticks = [], []
-        for n in sizes:
-            v = [
-                r[key] * (100 if key == "group_error" else 1)
-                for r in _rows(results, "table2", False, n=n)
-                if r[key] is not None
-            ]
-            if v:
-                data.append(v)
-                ticks.append(n)
-        if data:
-            ax.boxplot(data, tick_labels=[str(t) for t in ticks])
-        ax.set_xlabel("number of robots N")
-        ax.set_ylabel(label)
-    fig.suptitle("Learned policy (trained with N = 5)")
-    fig.tight_layout()
-    fig.savefig(out_dir / "fig5_boxplots.png", dpi=110)
-    plt.close(fig)
-    made.append("fig5_boxplots.png")
-    # Fig. 6: expert vs learned at N = 5
+    # Fig. 5: box plots by N (learned); Fig. 6: expert vs learned at N = 5
+    by_n = [(str(n), _rows(results, "table2", False, n=n)) for n in sizes]
+    made.append(
+        _box_figure(
+            by_n,
+            "number of robots N",
+            "Learned policy (trained with N = 5)",
+            out_dir / "fig5_boxplots.png",
+        )
+    )
     e5, l5 = _rows(results, "table2", True, n=5), _rows(results, "table2", False, n=5)
     if e5 and l5:
-        fig, axes = plt.subplots(1, 2, figsize=(8, 4))
-        axes[0].boxplot(
-            [[r["group_error"] * 100 for r in e5], [r["group_error"] * 100 for r in l5]],
-            tick_labels=["expert", "learned"],
+        made.append(
+            _box_figure(
+                [("expert", e5), ("learned", l5)],
+                "",
+                "N = 5",
+                out_dir / "fig6_expert_vs_learned.png",
+            )
         )
-        axes[0].set_ylabel("Ē_g/d* (%)")
-        axes[1].boxplot(
-            [
-                [r["t_converge_5"] for r in e5 if r["t_converge_5"] is not None] or [np.nan],
-                [r["t_converge_5"] for r in l5 if r["t_converge_5"] is not None] or [np.nan],
-            ],
-            tick_labels=["expert", "learned"],
-        )
-        axes[1].set_ylabel("T_converge 5 % (s)")
-        fig.tight_layout()
-        fig.savefig(out_dir / "fig6_expert_vs_learned.png", dpi=110)
-        plt.close(fig)
-        made.append("fig6_expert_vs_learned.png")
     # Fig. 4 / 7: trajectories and inter-robot distances from the recorded episodes
     for r in results:
         if not r.get("record"):
