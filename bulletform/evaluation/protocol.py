@@ -219,7 +219,12 @@ def run_trials(
                 continue  # a line cut by an interruption
     elif path.exists():
         path.unlink()
-    todo = [t for t in trials if t.key not in done]
+    # longest first (robots x duration, LIDAR on), so no worker idles on one long trial at the end;
+    # results do not depend on the order (per-trial seeds)
+    todo = sorted(
+        (t for t in trials if t.key not in done),
+        key=lambda t: -((t.num_robots or 7) ** 1.5) * t.duration_s * (t.controller != "expert"),
+    )
     results = (
         _ray_results(todo, workers, address) if backend == "ray" else _local_results(todo, workers)
     )
