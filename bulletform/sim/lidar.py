@@ -158,26 +158,6 @@ class Lidar:
         keep = n_rings > 0
         return ii[keep], jj[keep], ring_lo[keep], n_rings[keep], az_lo[keep], n_az[keep]
 
-    def candidate_rays(
-        self, positions: np.ndarray, headings: np.ndarray, boxes: BodyBoxes | None = None
-    ) -> list[np.ndarray]:
-        """For each robot, the ray indices whose (azimuth, elevation) can reach another robot's
-        bounding cylinder (all rays if culling is off). A superset of the rays :meth:`scan` casts."""
-        n = len(positions)
-        if not self.config.culling:
-            return [np.arange(self.rays_per_scan) for _ in range(n)]
-        if boxes is None:
-            boxes = BodyBoxes.cylinders(positions, self.body_radius_m, self.body_top_m)
-        ii, jj, *rect = self._pair_rectangles(positions, headings, boxes)
-        pair, ray = self._expand(ii, jj, *rect)
-        key = np.unique(ii[pair] * self.rays_per_scan + ray)
-        return [
-            r - i * self.rays_per_scan
-            for i, r in enumerate(
-                np.split(key, np.searchsorted(key, np.arange(1, n) * self.rays_per_scan))
-            )
-        ]
-
     def _expand(self, ii, jj, ring_lo, n_rings, az_lo, n_az):
         """All (pair, ray index) couples inside the pair rectangles, observer-major."""
         count = n_rings * n_az
