@@ -137,13 +137,15 @@ def main(argv: list[str] | None = None) -> int:
             load_protocol,
             run_trials,
         )
-        from bulletform.evaluation.report import write_animation, write_figures, write_summary
+        from bulletform.evaluation.report import write_figures, write_summary
 
         cfg = load_protocol(args.config)
         if args.trials is not None:
             cfg.update(trials=args.trials, scalability_trials=args.trials, shape_trials=args.trials)
         if args.duration is not None:
             cfg["duration_s"] = args.duration
+        if args.no_figures:
+            cfg["animation"] = False
         trials = build_trials(cfg)
         check_policies(trials)
     except (ValueError, FileNotFoundError, OSError) as exc:
@@ -160,7 +162,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     if not args.no_figures:
         write_figures(rows, out)
-        write_animation(out, cfg.get("policies", {}).get("triangulation", "triangulation"))
     print(text)
     print(f"\nwrote {out}/summary.md, results.json, figures ({wall:.0f} s)")
     return 0

@@ -119,3 +119,24 @@ def test_protocol_sizes():
     )
     assert len(trials) == 4 + 2 + 1 + 4
     assert len({t.seed for t in trials if t.group == "table2" and t.controller == "expert"}) == 2
+    # one animated trial: the first learned start of N = 5
+    gif = [t for t in trials if t.animate]
+    assert [(t.num_robots, t.controller, t.seed) for t in gif] == [(5, "triangulation", 1500)]
+
+
+def test_animated_trial_writes_gif_without_changing_results(tmp_path):
+    import imageio.v2 as imageio
+
+    torch.manual_seed(0)
+    path = tmp_path / "tri.pt"
+    save_policy(path, FormationPolicy(), {"task": "triangulation"})
+    plain = Trial("table2", "triangulation", str(path), 4, 77, 2.0)
+    animated = Trial("table2", "triangulation", str(path), 4, 77, 2.0, animate=True)
+    a = run_trials([plain], tmp_path / "a", workers=1)[0]
+    b = run_trials([animated], tmp_path / "b", workers=1)[0]
+    assert {k: v for k, v in a.items() if k != "animate"} == {
+        k: v for k, v in b.items() if k != "animate"
+    }
+    assert not (tmp_path / "a" / "episode.gif").exists()
+    frames = imageio.mimread(tmp_path / "b" / "episode.gif")
+    assert len(frames) == 4  # 40 steps of 0.05 s, a frame every 10 steps

@@ -28,6 +28,7 @@ class Trial:
     seed: int
     duration_s: float
     record: bool = False
+    animate: bool = False  # also render the episode for episode.gif (not part of the key)
 
     @property
     def key(self) -> str:
@@ -45,7 +46,10 @@ _PROTOCOL_KEYS = {
     "base_seed",
     "policies",
     "record_first",
+    "animation",
 }
+
+ANIMATION_EVERY = 10  # steps between GIF frames (0.5 s)
 
 
 def load_protocol(path: str | Path) -> dict:
@@ -70,9 +74,12 @@ def build_trials(cfg: dict) -> list[Trial]:
     if trials_per < 1 or dur <= 0:
         raise ValueError("trials must be >= 1 and duration_s > 0")
     out = []
-    for n in cfg.get("sizes", PAPER_SIZES):
+    sizes = list(cfg.get("sizes", PAPER_SIZES))
+    gif_n = 5 if 5 in sizes else (sizes[0] if sizes else None)
+    for n in sizes:
         for s in range(trials_per):
             rec = s == 0 and bool(cfg.get("record_first", True))
+            gif = s == 0 and n == gif_n and bool(cfg.get("animation", True))
             out.append(
                 Trial(
                     "table2",
@@ -82,6 +89,7 @@ def build_trials(cfg: dict) -> list[Trial]:
                     seed0 + 100 * n + s,
                     dur,
                     rec,
+                    gif,
                 )
             )
     for n in cfg.get("expert_sizes", PAPER_SIZES):
@@ -111,10 +119,11 @@ def build_trials(cfg: dict) -> list[Trial]:
 _POLICIES: dict = {}
 
 
-def run_one(trial: Trial) -> tuple[dict, object]:
+def run_one(trial: Trial) -> tuple[dict, object, object]:
     """Worker entry: run one trial; policies are loaded once per process.
 
-    Returns the result row and the episode record (or None); the caller writes the record.
+    Returns the result row, the episode record (or None) and the GIF frames (or None); the
+    caller writes the files.
     """
     import torch
 
@@ -132,10 +141,16 @@ def run_one(trial: Trial) -> tuple[dict, object]:
                 f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"
             )
     res = run_trial(
-        trial.task, controller, trial.num_robots, trial.seed, trial.duration_s, record=trial.record
+        trial.task,
+        controller,
+        trial.num_robots,
+        trial.seed,
+        trial.duration_s,
+        record=trial.record,
+        render_every=ANIMATION_EVERY if trial.animate else 0,
     )
-    rec = res.pop("record", None)
-    return {**asdict(trial), **res, "key": trial.key}, rec
+    rec, frames = res.pop("record", None), res.pop("frames", None)
+    return {**asdict(trial), **res, "key": trial.key}, rec, frames
 
 
 def _save_record(row: dict, rec, records_dir: Path) -> dict:
@@ -232,8 +247,12 @@ def run_trials(
         open(path, "a") as fh,
         tqdm(total=len(trials), initial=len(trials) - len(todo), desc="trials") as bar,
     ):
-        for row, rec in results:
+        for row, rec, frames in results:
             row = _save_record(row, rec, records)
+            if frames is not None:
+                from bulletform.evaluation.report import write_gif
+
+                write_gif(frames, out_dir / "episode.gif", ANIMATION_EVERY * 0.05)
             fh.write(json.dumps(row) + "\n")
             fh.flush()
             done[row["key"]] = row

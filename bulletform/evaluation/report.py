@@ -228,30 +228,9 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
     return made
 
 
-def write_animation(
-    out_dir: Path,
-    policy_name: str,
-    num_robots: int = 5,
-    seed: int = 0,
-    duration_s: float = 30.0,
-    every: int = 10,
-) -> str:
-    """An animated GIF of one learned episode from the env's ``rgb_array`` renderer (Gabriel edges drawn)."""
+def write_gif(frames: np.ndarray, path: Path, frame_s: float) -> str:
+    """Write ``uint8 (F, H, W, 3)`` frames (the env's ``rgb_array`` images) as a looping GIF."""
     import imageio.v2 as imageio
 
-    from bulletform.envs import FormationEnv
-    from bulletform.policy.checkpoint import load_policy
-
-    policy = load_policy(policy_name)
-    env = FormationEnv(num_robots=num_robots, render_mode="rgb_array", render_size=320)
-    frames = []
-    try:
-        obs, _ = env.reset(seed=seed)
-        for k in range(int(duration_s / env.dt)):
-            if k % every == 0:
-                frames.append(env.render())
-            obs, *_ = env.step(policy.act(obs))
-    finally:
-        env.close()
-    imageio.mimsave(out_dir / "episode.gif", frames, duration=every * 0.05, loop=0)
-    return "episode.gif"
+    imageio.mimsave(path, list(frames), duration=frame_s, loop=0)
+    return path.name

@@ -35,20 +35,29 @@ def run_trial(
     duration_s: float,
     record: bool = False,
     env_kwargs: dict | None = None,
+    render_every: int = 0,
 ) -> dict:
     """Run one episode. ``controller`` is ``"expert"`` or an object with ``act(obs) -> (N, 2)``.
 
     Returns the metrics of :func:`bulletform.metrics.summarize` plus ``seed``, ``num_robots``,
     ``final_error`` and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
+    ``render_every > 0`` also returns ``"frames"``: the env's ``rgb_array`` image every that many steps
+    (``uint8 (F, 320, 320, 3)``); rendering only reads the simulation, so the metrics are unchanged.
     """
     expert = isinstance(controller, str) and controller == "expert"
-    env = make_env(task, num_robots, observe=not expert, **(env_kwargs or {}))
+    kwargs = dict(env_kwargs or {})
+    if render_every:
+        kwargs.update(render_mode="rgb_array", render_size=320)
+    env = make_env(task, num_robots, observe=not expert, **kwargs)
     try:
         obs, info = env.reset(seed=int(seed))
         steps = int(round(duration_s / env.dt))
         times, errors = [info["time"]], [info["formation_error"]]
         rec = EpisodeRecorder(task, env.d_star, env.dt, info["landmark_mask"]) if record else None
-        for _ in range(steps):
+        frames = []
+        for k in range(steps):
+            if render_every and k % render_every == 0:
+                frames.append(env.render())
             action = info["expert_action"] if expert else controller.act(obs)
             if rec is not None:
                 rec.add(
@@ -75,6 +84,8 @@ def run_trial(
         out.update(seed=int(seed), num_robots=env.num_robots, final_error=float(errors[-1]))
         if rec is not None:
             out["record"] = rec.finish()
+        if render_every:
+            out["frames"] = np.stack(frames)
         return out
     finally:
         env.close()
