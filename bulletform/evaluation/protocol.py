@@ -16,6 +16,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from bulletform.constants import DT_S
+
 PAPER_SIZES = [4, 5, 6, 7, 8, 9]
 
 
@@ -49,7 +51,7 @@ _PROTOCOL_KEYS = {
     "animation",
 }
 
-ANIMATION_EVERY = 10  # steps between GIF frames (0.5 s)
+ANIMATION_EVERY = 10  # control steps between GIF frames (10 x DT_S = 0.5 s)
 
 
 def load_protocol(path: str | Path) -> dict:
@@ -252,7 +254,7 @@ def run_trials(
             if frames is not None:
                 from bulletform.evaluation.report import write_gif
 
-                write_gif(frames, out_dir / "episode.gif", ANIMATION_EVERY * 0.05)
+                write_gif(frames, out_dir / "episode.gif", ANIMATION_EVERY * DT_S)
             fh.write(json.dumps(row) + "\n")
             fh.flush()
             done[row["key"]] = row
