@@ -43,7 +43,7 @@ def bench_lidar(reps: int) -> dict:
     import pybullet as p
 
     from bulletform.envs import FormationEnv
-    from bulletform.sim.lidar import MAX_RAYS_PER_BATCH
+    from bulletform.sim.lidar import MAX_RAYS_PER_BATCH, BodyBoxes
 
     env = FormationEnv(num_robots=9)
     try:
@@ -59,7 +59,23 @@ def bench_lidar(reps: int) -> dict:
             ),
             reps,
         )
-        cast = lidar.segments(pos, head, env.world.body_boxes())[1]
+        boxes = env.world.body_boxes()
+        owner, cast, s0, s1 = lidar.segments(pos, head, boxes)
+        one_box = lidar.segments(
+            pos, head, BodyBoxes(boxes.centres, boxes.rotations, boxes.lo, boxes.hi)
+        )
+        # the floor of any exact culling: casting only the rays that do return a robot
+        c_, s_ = np.cos(head[owner]), np.sin(head[owner])
+        db_ = lidar._dir_body[cast]
+        d_ = np.stack(
+            [c_ * db_[:, 0] - s_ * db_[:, 1], s_ * db_[:, 0] + c_ * db_[:, 1], db_[:, 2]], 1
+        )
+        o_ = np.column_stack([pos[owner], np.full(len(cast), lidar.config.height_m)])
+        a_, b_ = o_ + d_ * s0[:, None], o_ + d_ * s1[:, None]
+        ids, _ = lidar._cast(client, a_, b_)
+        returns = (ids >= 0) & (ids != env.world.ground)
+        a_, b_ = a_[returns], b_[returns]
+        hits_only = _median_time(lambda: lidar._cast(client, a_, b_), reps)
         # bare full scan: the same 9 x 14400 rays, rayTestBatch only
         full = lidar.__class__(lidar.config.__class__(culling=False))
         owner = np.repeat(np.arange(9), full.rays_per_scan)
@@ -86,6 +102,10 @@ def bench_lidar(reps: int) -> dict:
             "full_scan_maps_per_s": 9 / bare_t,
             "speedup_vs_full_scan": bare_t / pipeline,
             "rays_cast_per_step": int(len(cast)),
+            "rays_cast_one_box_per_robot": int(len(one_box[1])),
+            "rays_returning_a_robot": int(returns.sum()),
+            "returning_rays_only_ms": 1e3 * hits_only,
+            "speedup_bound_exact_culling": bare_t / hits_only,
             "rays_full_scan": int(len(a)),
             "full_scan_rays_per_s": len(a) / bare_t,
         }
@@ -245,6 +265,11 @@ def main(argv=None) -> int:
             "LIDAR speedup vs full scan",
             f"{L['speedup_vs_full_scan']:.1f}x",
             f"{L['rays_cast_per_step']} of {L['rays_full_scan']} rays",
+        ),
+        (
+            "bound for exact culling",
+            f"{L['speedup_bound_exact_culling']:.1f}x",
+            f"casting only the {L['rays_returning_a_robot']} rays that return a robot",
         ),
         *[
             (

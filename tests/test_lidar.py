@@ -141,3 +141,56 @@ def test_config_rejects_nonsense():
         LidarConfig(dropout=1.5)
     with pytest.raises(TypeError):
         LidarConfig.from_any({"rings": 3})
+
+
+def test_slab_intersection_matches_sampling_along_the_ray(rng):
+    """The slab interval equals where densely sampled ray points lie inside the box."""
+    from bulletform.sim.lidar import inverse_direction, slab_intersection
+
+    lo, hi = np.array([-0.3, -0.2, 0.0]), np.array([0.4, 0.2, 0.25])
+    origin = rng.uniform(-2, 2, (3, 400))
+    d = rng.normal(size=(3, 400))
+    d[:, :20] = np.array([[1.0], [0.0], [0.0]])  # axis-parallel rays
+    d /= np.linalg.norm(d, axis=0)
+    t_enter, t_exit = slab_intersection(
+        origin, inverse_direction(d), lo, hi, np.zeros(400), np.full(400, 5.0)
+    )
+    t = np.linspace(0, 5, 20001)
+    q = origin[:, :, None] + d[:, :, None] * t  # (3, rays, samples)
+    inside = np.all((q >= lo[:, None, None]) & (q <= hi[:, None, None]), axis=0)
+    step = t[1] - t[0]
+    for k in range(400):
+        if inside[k].any():
+            ts = t[inside[k]]
+            assert t_enter[k] < t_exit[k]
+            assert abs(ts.min() - t_enter[k]) <= step and abs(ts.max() - t_exit[k]) <= step
+        else:
+            assert not t_enter[k] < t_exit[k] - 2 * step  # at most a grazing sliver between samples
+
+
+def test_link_boxes_cast_fewer_rays_and_return_the_same_points(rng):
+    from bulletform.sim.lidar import BodyBoxes
+
+    pos, head = random_scene(rng, 9)
+    world = World()
+    try:
+        world.build(pos, head, np.zeros(len(pos), bool))
+        pos, head = world.poses()
+        links = world.body_boxes()
+        one = BodyBoxes(links.centres, links.rotations, links.lo, links.hi)
+        assert links.part_lo.shape == (5, 3)  # chassis, two wheels, caster, sensor
+        assert np.all(links.part_lo >= links.lo) and np.all(links.part_hi <= links.hi)
+        points = {}
+        for name, boxes in (("full", None), ("one box", one), ("links", links)):
+            lidar = Lidar(LidarConfig(noise_std_m=0.0, culling=name != "full"))
+            pts, owner = lidar.scan(
+                world.client, pos, head, np.random.default_rng(0), world.ground, boxes
+            )
+            order = np.lexsort((*pts.T, owner))
+            points[name] = (pts[order], owner[order])
+        for name in ("one box", "links"):
+            assert np.array_equal(points[name][1], points["full"][1])
+            np.testing.assert_allclose(points[name][0], points["full"][0], atol=1e-9)
+        assert len(Lidar().segments(pos, head, links)[1]) < len(Lidar().segments(pos, head, one)[1])
+    finally:
+        world.close()

@@ -3,9 +3,10 @@
 A scan has ``n_rings`` elevation rings x ``360 / azimuth_resolution`` azimuths, fixed to the robot
 body. Rays start ``min_range_m`` (horizontally) from the sensor axis, outside the robot's own
 footprint, so a robot never sees itself. Culling is exact: it casts only the rays that pass
-through another robot's oriented bounding box before meeting the ground plane, each ending at
-its last box exit; every other ray, and every ray beyond that point, can only hit the ground
-(removed by the height filter) or nothing, so the maps equal the full scan's. Noise and dropout
+through the bounding box of one of another robot's links (chassis, wheels, caster, sensor)
+before meeting the ground plane, each ending at its last box exit; every other ray, and every
+ray beyond that point, can only hit the ground (removed by the height filter) or nothing, so
+the maps equal the full scan's. Noise and dropout
 are drawn for every ray of the full scan, so culling does not change the random stream either.
 """
 
@@ -66,12 +67,18 @@ class LidarConfig:
 @dataclass(frozen=True)
 class BodyBoxes:
     """Oriented bounding boxes of the robots, for culling: box ``k`` is ``centres[k] + rotations[k] @ q``
-    for ``lo <= q <= hi``. ``centres (N, 3)`` m, ``rotations (N, 3, 3)`` body to world, ``lo, hi (3,)`` m."""
+    for ``lo <= q <= hi``. ``centres (N, 3)`` m, ``rotations (N, 3, 3)`` body to world, ``lo, hi (3,)`` m.
+
+    ``part_lo, part_hi (K, 3)``: optional tighter boxes, one per collision shape (link), in the
+    same body frame and inside ``lo..hi``; a ray that misses all of them cannot hit the robot.
+    """
 
     centres: np.ndarray
     rotations: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
+    part_lo: np.ndarray | None = None
+    part_hi: np.ndarray | None = None
 
     def corners(self) -> np.ndarray:
         """World coordinates ``(N, 8, 3)`` of every box's corners."""
@@ -88,6 +95,28 @@ class BodyBoxes:
             np.array([-radius_m, -radius_m, -0.01]),
             np.array([radius_m, radius_m, top_m]),
         )
+
+
+def inverse_direction(direction: np.ndarray) -> np.ndarray:
+    """``1 / direction`` with 0 replaced by 1e300, so a ray parallel to a slab gets +-inf-like bounds
+    (kept iff its origin lies between the slab's planes) instead of NaN."""
+    d = np.where(direction == 0, 1e-300, direction)
+    return 1.0 / d
+
+
+def slab_intersection(origin, inv_direction, lo, hi, t_min, t_max):
+    """Ray-box intersection by the slab method: where ``origin + t * direction`` (box frame) lies in
+    ``lo <= q <= hi (3,)``, clipped to ``[t_min, t_max]``. ``origin, inv_direction (3, M)``, axis first
+    (contiguous rows are fast in numpy); ``inv_direction`` from :func:`inverse_direction` of unit
+    directions, so ``t`` is in metres. Returns ``t_enter, t_exit (M,)``; a ray meets the box iff
+    ``t_enter < t_exit``."""
+    t_enter, t_exit = t_min, t_max
+    for a in range(3):
+        t1 = (lo[a] - origin[a]) * inv_direction[a]
+        t2 = (hi[a] - origin[a]) * inv_direction[a]
+        t_enter = np.maximum(t_enter, np.minimum(t1, t2))
+        t_exit = np.minimum(t_exit, np.maximum(t1, t2))
+    return t_enter, t_exit
 
 
 class Lidar:
@@ -172,7 +201,8 @@ class Lidar:
 
         Full scan (culling off): every ray from ``min_range_m`` to ``range_m``. Culling keeps only
         the rays that pass through another robot's oriented bounding box before they reach the
-        ground plane, and ends each at its last box exit (or the ground): beyond that a ray can
+        ground plane and, when ``boxes`` has per-link boxes, through one of those; it ends each
+        at its last box exit (or the ground): beyond that a ray can
         meet nothing but the ground (whose returns are removed) or empty space, so the returned
         points are those of the full scan. The start stays at ``min_range_m``: Bullet's
         ray-vs-convex result moves by up to centimetres when the start moves, but by < 1e-12 m
@@ -196,24 +226,23 @@ class Lidar:
         m = rot_t @ rz
         origin = np.column_stack([positions[ii], np.full(len(ii), c.height_m)])
         ol = np.einsum("kab,kb->ka", rot_t, origin - boxes.centres[jj])
-        db = self._dir_body[ray]
-        t_enter = self._start[ray]
-        t_exit = self._ground_end[ray]
-        for axis in range(3):  # slab test along the ray parameter (metres)
-            dl = (
-                m[pair, axis, 0] * db[:, 0]
-                + m[pair, axis, 1] * db[:, 1]
-                + m[pair, axis, 2] * db[:, 2]
-            )
-            dl[dl == 0] = 1e-300  # parallel: +-inf bounds keep or drop the ray correctly
-            o_a = ol[pair, axis]
-            t1 = (boxes.lo[axis] - o_a) / dl
-            t2 = (boxes.hi[axis] - o_a) / dl
-            t_enter = np.maximum(t_enter, np.minimum(t1, t2))
-            t_exit = np.minimum(t_exit, np.maximum(t1, t2))
-        hit = t_enter < t_exit
-        key = ii[pair[hit]] * self.rays_per_scan + ray[hit]
-        t_exit = t_exit[hit]
+        # ray directions and origins in the target's box frame
+        inv_d = inverse_direction(np.einsum("kab,kb->ak", m[pair], self._dir_body[ray]))
+        o_box = np.ascontiguousarray(ol[pair].T)  # (3, M)
+        t_enter, t_exit = slab_intersection(
+            o_box, inv_d, boxes.lo, boxes.hi, self._start[ray], self._ground_end[ray]
+        )
+        hit = np.flatnonzero(t_enter < t_exit)
+        pair, ray, t_exit = pair[hit], ray[hit], t_exit[hit]
+        if boxes.part_lo is not None:  # keep rays that meet a link's box; end at the last link exit
+            o_box, inv_d, t_start = o_box[:, hit], inv_d[:, hit], self._start[ray]
+            end = np.full(len(ray), -np.inf)
+            for lo, hi in zip(boxes.part_lo, boxes.part_hi, strict=True):
+                t_in, t_out = slab_intersection(o_box, inv_d, lo, hi, t_start, t_exit)
+                end = np.where((t_in < t_out) & (t_out > end), t_out, end)
+            hit = np.flatnonzero(end > -np.inf)
+            pair, ray, t_exit = pair[hit], ray[hit], end[hit]
+        key = ii[pair] * self.rays_per_scan + ray
         order = np.argsort(key, kind="stable")
         key, t_exit = key[order], t_exit[order]
         first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key[:0]

@@ -23,11 +23,12 @@ WHEEL_MAX_TORQUE_NM = (
 
 
 @cache
-def robot_local_bounds(margin_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds ``lo, hi (3,)`` m of every collision shape of the robot in its base (COM) frame.
+def robot_link_bounds(margin_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes ``lo, hi (K, 3)`` m around each of the robot's K collision shapes, in its base (COM) frame.
 
-    Measured once per process from the link AABBs of a robot at rest pose in a scratch client,
-    widened by ``margin_m`` (wheels spin: their 32-gon outline moves by < 1 mm).
+    Measured once per process from the link AABBs (which include Bullet's collision margins) of a
+    robot at rest pose in a scratch client, widened by ``margin_m`` (wheels spin: their 32-gon
+    outline moves by < 1 mm).
     """
     c = p.connect(p.DIRECT)
     try:
@@ -45,8 +46,8 @@ def robot_local_bounds(margin_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
         ]
     finally:
         p.disconnect(physicsClientId=c)
-    lo = np.min([b[0] for b in boxes], axis=0) - base - margin_m
-    hi = np.max([b[1] for b in boxes], axis=0) - base + margin_m
+    lo = np.array([b[0] for b in boxes]) - base - margin_m
+    hi = np.array([b[1] for b in boxes]) - base + margin_m
     return lo, hi
 
 
@@ -146,8 +147,8 @@ class World:
             xyz, q = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
             centres[k] = xyz
             rot[k] = np.reshape(p.getMatrixFromQuaternion(q), (3, 3))
-        lo, hi = robot_local_bounds()
-        return BodyBoxes(centres, rot, lo, hi)
+        part_lo, part_hi = robot_link_bounds()
+        return BodyBoxes(centres, rot, part_lo.min(axis=0), part_hi.max(axis=0), part_lo, part_hi)
 
     def close(self) -> None:
         if self.client is not None and self.client >= 0:
