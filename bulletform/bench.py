@@ -65,26 +65,14 @@ def bench_lidar(reps: int) -> dict:
             pos, head, BodyBoxes(boxes.centres, boxes.rotations, boxes.lo, boxes.hi)
         )
         # the floor of any exact culling: casting only the rays that do return a robot
-        c_, s_ = np.cos(head[owner]), np.sin(head[owner])
-        db_ = lidar._dir_body[cast]
-        d_ = np.stack(
-            [c_ * db_[:, 0] - s_ * db_[:, 1], s_ * db_[:, 0] + c_ * db_[:, 1], db_[:, 2]], 1
-        )
-        o_ = np.column_stack([pos[owner], np.full(len(cast), lidar.config.height_m)])
-        a_, b_ = o_ + d_ * s0[:, None], o_ + d_ * s1[:, None]
+        a_, b_ = lidar.endpoints(pos, head, owner, cast, s0, s1)
         ids, _ = lidar._cast(client, a_, b_)
         returns = (ids >= 0) & (ids != env.world.ground)
         a_, b_ = a_[returns], b_[returns]
         hits_only = _median_time(lambda: lidar._cast(client, a_, b_), reps)
         # bare full scan: the same 9 x 14400 rays, rayTestBatch only
         full = lidar.__class__(lidar.config.__class__(culling=False))
-        owner = np.repeat(np.arange(9), full.rays_per_scan)
-        ray = np.tile(np.arange(full.rays_per_scan), 9)
-        c, s = np.cos(head[owner]), np.sin(head[owner])
-        db = full._dir_body[ray]
-        d = np.stack([c * db[:, 0] - s * db[:, 1], s * db[:, 0] + c * db[:, 1], db[:, 2]], 1)
-        o = np.column_stack([pos[owner], np.full(len(ray), full.config.height_m)])
-        a, b = o + d * full._start[ray][:, None], o + d * full._end[ray][:, None]
+        a, b = full.endpoints(pos, head, *full.segments(pos, head))
 
         def bare():
             for k in range(0, len(a), MAX_RAYS_PER_BATCH):

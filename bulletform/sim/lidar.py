@@ -252,6 +252,16 @@ class Lidar:
         return key // self.rays_per_scan, ray, self._start[ray], end
 
     # ---- casting ------------------------------------------------------------------------
+    def endpoints(self, positions, headings, owner, ray, start_m, end_m):
+        """World start and end points ``(M, 3)`` of the segments ``owner, ray, start_m, end_m``."""
+        cos, sin = np.cos(headings[owner]), np.sin(headings[owner])
+        db = self._dir_body[ray]
+        dirs = np.stack(
+            [cos * db[:, 0] - sin * db[:, 1], sin * db[:, 0] + cos * db[:, 1], db[:, 2]], axis=1
+        )
+        origin = np.column_stack([positions[owner], np.full(len(ray), self.config.height_m)])
+        return origin + dirs * start_m[:, None], origin + dirs * end_m[:, None]
+
     def _cast(
         self, client: int, starts: np.ndarray, ends: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -293,13 +303,8 @@ class Lidar:
         owner, ray, s0, s1 = self.segments(positions, headings, boxes)
         if len(ray) == 0:
             return np.zeros((0, 3)), owner
-        cos, sin = np.cos(headings[owner]), np.sin(headings[owner])
+        ids, frac = self._cast(client, *self.endpoints(positions, headings, owner, ray, s0, s1))
         db = self._dir_body[ray]
-        dirs = np.stack(
-            [cos * db[:, 0] - sin * db[:, 1], sin * db[:, 0] + cos * db[:, 1], db[:, 2]], axis=1
-        )
-        origin = np.column_stack([positions[owner], np.full(len(ray), c.height_m)])
-        ids, frac = self._cast(client, origin + dirs * s0[:, None], origin + dirs * s1[:, None])
         hit = (ids >= 0) & (ids != ground_id)
         if keep is not None:
             hit &= keep[owner, ray]
