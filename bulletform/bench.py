@@ -13,6 +13,7 @@ import json
 import os
 import platform
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -43,7 +44,7 @@ def bench_lidar(reps: int) -> dict:
     import pybullet as p
 
     from bulletform.envs import FormationEnv
-    from bulletform.sim.lidar import MAX_RAYS_PER_BATCH, BodyBoxes
+    from bulletform.sim.lidar import MAX_RAYS_PER_BATCH
 
     env = FormationEnv(num_robots=9)
     try:
@@ -61,9 +62,7 @@ def bench_lidar(reps: int) -> dict:
         )
         boxes = env.world.body_boxes()
         owner, cast, s0, s1 = lidar.segments(pos, head, boxes)
-        one_box = lidar.segments(
-            pos, head, BodyBoxes(boxes.centres, boxes.rotations, boxes.lo, boxes.hi)
-        )
+        one_box = lidar.segments(pos, head, replace(boxes, part_lo=None, part_hi=None))
         # the floor of any exact culling: casting only the rays that do return a robot
         a_, b_ = lidar.endpoints(pos, head, owner, cast, s0, s1)
         ids, _ = lidar._cast(client, a_, b_)

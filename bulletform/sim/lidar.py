@@ -6,8 +6,8 @@ footprint, so a robot never sees itself. Culling is exact: it casts only the ray
 through the bounding box of one of another robot's links (chassis, wheels, caster, sensor)
 before meeting the ground plane, each ending at its last box exit; every other ray, and every
 ray beyond that point, can only hit the ground (removed by the height filter) or nothing, so
-the maps equal the full scan's. Noise and dropout
-are drawn for every ray of the full scan, so culling does not change the random stream either.
+the maps equal the full scan's. Noise and dropout are drawn for every ray of the full scan, so
+culling does not change the random stream either.
 """
 
 from __future__ import annotations
@@ -202,9 +202,9 @@ class Lidar:
         Full scan (culling off): every ray from ``min_range_m`` to ``range_m``. Culling keeps only
         the rays that pass through another robot's oriented bounding box before they reach the
         ground plane and, when ``boxes`` has per-link boxes, through one of those; it ends each
-        at its last box exit (or the ground): beyond that a ray can
-        meet nothing but the ground (whose returns are removed) or empty space, so the returned
-        points are those of the full scan. The start stays at ``min_range_m``: Bullet's
+        at its last box exit (or the ground): beyond that a ray can meet nothing but the ground
+        (whose returns are removed) or empty space, so the returned points are those of the full
+        scan. The start stays at ``min_range_m``: Bullet's
         ray-vs-convex result moves by up to centimetres when the start moves, but by < 1e-12 m
         when only the end does.
         """
