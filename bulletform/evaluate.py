@@ -153,13 +153,18 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(args.out or f"reports/{Path(args.config).stem}")
     t0 = time.time()
-    rows = run_trials(trials, out, args.workers, args.resume, args.backend, args.address)
-    wall = time.time() - t0
-    text = write_summary(
-        rows,
-        out,
-        f"`{args.config}`, {len(rows)} trials, {wall / 60:.1f} min on {args.workers} workers",
+    stats: dict = {}
+    rows = run_trials(
+        trials, out, args.workers, args.resume, args.backend, args.address, stats=stats
     )
+    wall = time.time() - t0
+    header = f"`{args.config}`, {len(rows)} trials, {wall / 60:.1f} min on {args.workers} workers"
+    if stats["reused"]:
+        header = (
+            f"`{args.config}`, {len(rows)} trials: {stats['ran']} run in {wall / 60:.1f} min on "
+            f"{args.workers} workers, {stats['reused']} kept from an earlier run (--resume)"
+        )
+    text = write_summary(rows, out, header)
     if not args.no_figures:
         write_figures(rows, out)
     print(text)

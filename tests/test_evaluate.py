@@ -140,3 +140,26 @@ def test_animated_trial_writes_gif_without_changing_results(tmp_path):
     assert not (tmp_path / "a" / "episode.gif").exists()
     frames = imageio.mimread(tmp_path / "b" / "episode.gif")
     assert len(frames) == 4  # 40 steps of 0.05 s, a frame every 10 steps
+
+
+def test_resume_reruns_trials_of_changed_weights(tmp_path):
+    """A finished learned trial is reused only while its policy file is byte-for-byte the same."""
+    path = tmp_path / "tri.pt"
+    torch.manual_seed(0)
+    save_policy(path, FormationPolicy(), {"task": "triangulation"})
+    trials = [Trial("table2", "triangulation", str(path), 4, 77, 1.0), EXPERT_TRIALS[0]]
+    out = tmp_path / "r"
+    first = run_trials(trials, out, workers=1)
+    assert first[0]["policy_sha256"] and "policy_sha256" not in first[1]
+    again = run_trials(trials, out, workers=1, resume=True)
+    assert again == first  # nothing ran again
+    assert len((out / "trials.jsonl").read_text().splitlines()) == 2
+    torch.manual_seed(1)
+    save_policy(path, FormationPolicy(), {"task": "triangulation"})  # other weights, same path
+    stats = {}
+    new = run_trials(trials, out, workers=1, resume=True, stats=stats)
+    assert stats == {"ran": 1, "reused": 1}
+    assert new[0]["policy_sha256"] != first[0]["policy_sha256"]
+    assert new[0]["final_error"] != first[0]["final_error"]  # it really ran with the new weights
+    assert new[1] == first[1]  # the expert trial is kept
+    assert len((out / "trials.jsonl").read_text().splitlines()) == 3

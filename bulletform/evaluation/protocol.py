@@ -3,11 +3,14 @@
 Each trial has its own seed (``base_seed + index``), so results do not depend on the number of
 workers. Trials run in local worker processes or, with ``backend="ray"``, as Ray tasks on a
 cluster (each task returns its result and episode record to the driver, which writes them).
-Finished trials are appended to ``trials.jsonl`` as they complete; ``--resume`` skips them.
+Finished trials are appended to ``trials.jsonl`` as they complete; ``--resume`` skips them,
+except learned trials whose policy file has changed since (each row records the SHA-256 of its
+weights), so a report never mixes two versions of a policy.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -133,11 +136,13 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
     from bulletform.policy.checkpoint import load_policy
 
     torch.set_num_threads(1)
-    controller = "expert"
+    controller, extra = "expert", {}
     if trial.controller != "expert":
-        if trial.controller not in _POLICIES:
-            _POLICIES[trial.controller] = load_policy(trial.controller, fast=True)
-        controller = _POLICIES[trial.controller]
+        extra["policy_sha256"] = policy_fingerprint(trial.controller)
+        cache_key = (trial.controller, extra["policy_sha256"])  # a rewritten file is reloaded
+        if cache_key not in _POLICIES:
+            _POLICIES[cache_key] = load_policy(trial.controller, fast=True)
+        controller = _POLICIES[cache_key]
         if controller.task not in (None, trial.task):
             raise ValueError(
                 f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"
@@ -152,7 +157,7 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
         render_every=ANIMATION_EVERY if trial.animate else 0,
     )
     rec, frames = res.pop("record", None), res.pop("frames", None)
-    return {**asdict(trial), **res, "key": trial.key}, rec, frames
+    return {**asdict(trial), **res, **extra, "key": trial.key}, rec, frames
 
 
 def _save_record(row: dict, rec, records_dir: Path) -> dict:
@@ -207,6 +212,21 @@ def check_policies(trials: list[Trial]) -> None:
             raise ValueError(f"policy {name!r} was trained for {pol.task!r}, not {task!r}")
 
 
+def policy_fingerprint(name_or_path: str | Path) -> str:
+    """SHA-256 (hex) of a policy's weights file: what a learned trial's row is tied to."""
+    from bulletform.policy.checkpoint import resolve
+
+    return hashlib.sha256(resolve(name_or_path).read_bytes()).hexdigest()
+
+
+def _still_valid(row: dict, fingerprints: dict[str, str]) -> bool:
+    """A finished row can be reused if it is an expert trial or was run with today's weights."""
+    ctrl = row.get("controller")
+    return ctrl == "expert" or (
+        ctrl in fingerprints and row.get("policy_sha256") == fingerprints[ctrl]
+    )
+
+
 def run_trials(
     trials: list[Trial],
     out_dir: Path,
@@ -214,8 +234,15 @@ def run_trials(
     resume: bool = False,
     backend: str = "local",
     address: str | None = None,
+    stats: dict | None = None,
 ) -> list[dict]:
     """Run ``trials`` (skipping those already in ``trials.jsonl`` with ``resume``); rows in trial order.
+
+    ``stats``, if given, receives ``ran`` and ``reused``: how many trials ran now and how many
+    were kept from ``trials.jsonl``.
+
+    With ``resume``, a finished learned trial is run again when its policy file's SHA-256 differs
+    from the one recorded in its row (or the row records none).
 
     ``backend``: ``"local"`` (``workers`` processes) or ``"ray"`` (Ray tasks; ``address`` of a
     running cluster, or None for a local Ray with ``workers`` CPUs).
@@ -226,14 +253,25 @@ def run_trials(
     records = out_dir / "records"
     records.mkdir(exist_ok=True)
     path = out_dir / "trials.jsonl"
+    fingerprints = {
+        c: policy_fingerprint(c) for c in sorted({t.controller for t in trials}) if c != "expert"
+    }
     done: dict[str, dict] = {}
     if resume and path.exists():
+        stale = 0
         for line in path.read_text().splitlines():
             try:
                 row = json.loads(line)
-                done[row["key"]] = row
-            except (json.JSONDecodeError, KeyError):
+                key = row["key"]
+            except (json.JSONDecodeError, KeyError, TypeError):
                 continue  # a line cut by an interruption
+            if _still_valid(row, fingerprints):
+                done[key] = row
+            else:
+                stale += 1
+                done.pop(key, None)
+        if stale:
+            print(f"resume: {stale} finished trial(s) ran with other weights; running them again")
     elif path.exists():
         path.unlink()
     # longest first (robots x duration, LIDAR on), so no worker idles on one long trial at the end;
@@ -242,6 +280,8 @@ def run_trials(
         (t for t in trials if t.key not in done),
         key=lambda t: -((t.num_robots or 7) ** 1.5) * t.duration_s * (t.controller != "expert"),
     )
+    if stats is not None:
+        stats.update(ran=len(todo), reused=len(trials) - len(todo))
     results = (
         _ray_results(todo, workers, address) if backend == "ray" else _local_results(todo, workers)
     )

@@ -53,6 +53,12 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
         "classic settling time of the instantaneous error. Medians with [25th, 75th] percentiles.",
         "",
     ]
+    weights = sorted(
+        {(r["controller"], r["policy_sha256"]) for r in results if r.get("policy_sha256")}
+    )
+    if weights:
+        listed = ", ".join(f"{c} `{h[:12]}`" for c, h in weights)
+        lines += [f"Policies (SHA-256 of the weights file, first 12 hex digits): {listed}.", ""]
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
     for expert in (False, True):
         name = "expert" if expert else "learned policy (trained with N = 5)"
