@@ -55,7 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=int, default=1000, help="base seed; trial i uses a seed derived from it"
     )
     ap.add_argument(
-        "--resume", action="store_true", help="keep finished trials in --out and run the rest"
+        "--resume",
+        action="store_true",
+        help="keep finished trials in --out and run the rest (learned trials whose weights file changed run again)",
     )
     ap.add_argument(
         "--backend",
