@@ -57,7 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--resume",
         action="store_true",
-        help="keep finished trials in --out and run the rest (learned trials whose weights file changed run again)",
+        help="keep finished trials in --out and run the rest "
+        "(learned trials whose weights file changed run again)",
     )
     ap.add_argument(
         "--backend",
@@ -160,11 +161,12 @@ def main(argv: list[str] | None = None) -> int:
         trials, out, args.workers, args.resume, args.backend, args.address, stats=stats
     )
     wall = time.time() - t0
-    header = f"`{args.config}`, {len(rows)} trials, {wall / 60:.1f} min on {args.workers} workers"
+    timing = f"{wall / 60:.1f} min on {args.workers} workers"
+    header = f"`{args.config}`, {len(rows)} trials, {timing}"
     if stats["reused"]:
         header = (
-            f"`{args.config}`, {len(rows)} trials: {stats['ran']} run in {wall / 60:.1f} min on "
-            f"{args.workers} workers, {stats['reused']} kept from an earlier run (--resume)"
+            f"`{args.config}`, {len(rows)} trials: {stats['ran']} run in {timing}, "
+            f"{stats['reused']} kept from an earlier run (--resume)"
         )
     text = write_summary(rows, out, header)
     if not args.no_figures:
