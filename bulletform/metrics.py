@@ -70,3 +70,18 @@ def summarize(times, errors, tolerances=TOLERANCES, window: float = WINDOW_S) ->
         out[f"t_converge_{key}"] = tc
         out[f"t_settle_{key}"] = settling_time(times, errors, tol)
     return out
+
+
+def ring_centre(positions, d_star: float) -> int:
+    """Index of the robot the others ring most closely: ``argmin_k mean_{j != k} |‖p_j - p_k‖ - d*|``.
+
+    Diagnoses circle runs (``positions (N, 2)`` m, the last row the landmark): a run that formed
+    its ring around a mobile robot instead of the landmark returns that robot's index.
+    """
+    p = np.asarray(positions, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 2 or len(p) < 2:
+        raise ValueError(f"positions must have shape (N >= 2, 2), got {p.shape}")
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1)
+    off = np.abs(d - d_star)
+    np.fill_diagonal(off, 0.0)
+    return int(np.argmin(off.sum(axis=1) / (len(p) - 1)))

@@ -148,3 +148,23 @@ def test_circle_env_builds():
         assert info["landmark_mask"].tolist() == [False] * 6 + [True]
     finally:
         env.close()
+
+
+def test_beacon_landmark_changes_what_lidar_sees_not_the_physics():
+    with pytest.raises(ValueError, match="landmark_body"):
+        CircleFormationEnv(landmark_body="tree")
+    runs = {}
+    for body in ("robot", "beacon"):
+        env = CircleFormationEnv(lidar=FAST_LIDAR, landmark_body=body)
+        try:
+            obs, info = env.reset(seed=4)
+            maps = [obs["occupancy"].copy()]
+            for _ in range(30):  # 1.5 s of the expert
+                obs, _, _, _, info = env.step(info["expert_action"])
+            runs[body] = (maps[0], info["positions"].copy())
+        finally:
+            env.close()
+    # the drum sits above the robots (0.40 m > their 0.31 m tops): same trajectories ...
+    np.testing.assert_array_equal(runs["robot"][1], runs["beacon"][1])
+    # ... but the mobile robots that see the landmark see more of it
+    assert runs["beacon"][0][:6].sum() > runs["robot"][0][:6].sum()

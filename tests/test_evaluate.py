@@ -7,6 +7,7 @@ import torch
 from bulletform.evaluate import main
 from bulletform.evaluation.protocol import Trial, build_trials, run_trials
 from bulletform.evaluation.report import write_figures, write_summary
+from bulletform.graph import gabriel_edges_bruteforce
 from bulletform.policy import FormationPolicy
 from bulletform.policy.checkpoint import save_policy
 from bulletform.recording import EpisodeRecord
@@ -59,6 +60,14 @@ def test_report_and_record_round_trip(tmp_path):
     rec = EpisodeRecord.load(tmp_path / "records" / rows[0]["record"])
     assert rec.positions.shape[1] == 4 and len(rec.times) == len(rec.errors)
     assert np.isclose(rec.errors[-1], rows[0]["final_error"])
+    # rows carry the start and final positions (mm); the final error follows from them by hand:
+    # mean over the brute-force Gabriel edges of |d_ij - d*| / d* (triangulation, d* = 2 m)
+    assert np.allclose(rows[0]["start_positions"], rec.positions[0], atol=6e-4)
+    final = np.array(rows[0]["final_positions"])
+    assert np.allclose(final, rec.positions[-1], atol=6e-4)
+    ij = gabriel_edges_bruteforce(final)
+    d = np.linalg.norm(final[ij[:, 0]] - final[ij[:, 1]], axis=1)
+    assert np.isclose(np.mean(np.abs(d - 2.0)) / 2.0, rows[0]["final_error"], atol=2e-3)
 
 
 def test_bad_record_files_are_named(tmp_path):
@@ -163,3 +172,18 @@ def test_resume_reruns_trials_of_changed_weights(tmp_path):
     assert new[0]["final_error"] != first[0]["final_error"]  # it really ran with the new weights
     assert new[1] == first[1]  # the expert trial is kept
     assert len((out / "trials.jsonl").read_text().splitlines()) == 3
+
+
+def test_summary_says_around_which_robot_circles_formed(tmp_path):
+    a = np.arange(6) * np.pi / 3
+    hexagon = 2.0 * np.column_stack([np.cos(a), np.sin(a)])
+    good = np.vstack([hexagon, [[0.0, 0.0]]])  # landmark (last) at the centre
+    bad = np.vstack([[[0.0, 0.0]], hexagon[1:], [hexagon[0]]])  # robot 0 at the centre
+    base = {"group": "shapes", "task": "circle", "controller": "circle", "num_robots": 7}
+    rows = [
+        {**base, "seed": 1, "group_error": 0.02, "final_positions": good.tolist()},
+        {**base, "seed": 2, "group_error": 0.30, "final_positions": bad.tolist()},
+    ]
+    text = write_summary(rows, tmp_path, "test")
+    assert "Circle, learned: the final ring is centred on the landmark in 1 of 2 starts" in text
+    assert "(mean Ē_g/d* 2.00 %) and on a mobile robot in 1 (mean 30.00 %)" in text

@@ -10,13 +10,15 @@ from bulletform.sim.world import World
 NOISELESS = dict(noise_std_m=0.0)
 
 
-def scan_maps(positions, headings, culling=True, seed=0, boxes=True, **cfg):
-    world = World()
+def scan_maps(
+    positions, headings, culling=True, seed=0, boxes=True, fixed=None, landmark="robot", **cfg
+):
+    world = World(landmark_body=landmark)
     try:
         world.build(
             np.asarray(positions, float),
             np.asarray(headings, float),
-            np.zeros(len(positions), bool),
+            np.zeros(len(positions), bool) if fixed is None else np.asarray(fixed, bool),
         )
         pos, head = world.poses()
         lidar = Lidar(LidarConfig(culling=culling, **cfg))
@@ -194,3 +196,40 @@ def test_link_boxes_cast_fewer_rays_and_return_the_same_points(rng):
         assert len(Lidar().segments(pos, head, links)[1]) < len(Lidar().segments(pos, head, one)[1])
     finally:
         world.close()
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.03])
+def test_culling_equals_full_scan_with_beacon_landmarks(noise, rng):
+    """Beacons (a drum of r = 0.4 m at 0.40-0.80 m) have their own boxes; maps stay exact."""
+    scenes = []
+    for n in (3, 7, 12):
+        pos, head = random_scene(rng, n)
+        scenes.append((pos, head, rng.random(n) < 0.4))
+    # a robot under a beacon's drum rim (its top, 0.31 m, is below the drum's 0.40 m), two beacons
+    pos = np.array([[0.0, 0.0], [0.63, 0.0], [3.0, 0.5], [-2.0, -1.0], [9.6, 0.0]])
+    scenes.append((pos, np.array([0.0, 2.0, 1.0, 4.0, 0.3]), np.array([1, 0, 0, 1, 0], bool)))
+    returns = 0
+    for pos, head, fixed in scenes:
+        kw = dict(noise_std_m=noise, seed=3, fixed=fixed, landmark="beacon")
+        full = scan_maps(pos, head, culling=False, **kw)
+        fast = scan_maps(pos, head, culling=True, **kw)
+        returns += full.sum()
+        assert np.array_equal(full, fast)
+    assert returns > 1000
+
+
+def test_beacon_does_not_see_itself_and_others_see_its_drum():
+    assert scan_maps([[0, 0]], [0.3], fixed=[True], landmark="beacon", **NOISELESS).sum() == 0
+    pos, head = [[0.0, 0.0], [2.5, 0.0]], [0.0, np.pi]  # robot 1 faces the landmark 2.5 m ahead
+    beacon = scan_maps(pos, head, fixed=[True, False], landmark="beacon", **NOISELESS)
+    robot = scan_maps(pos, head, fixed=[True, False], landmark="robot", **NOISELESS)
+    # the landmark's own view of robot 1 does not depend on what the landmark carries
+    assert np.array_equal(beacon[0], robot[0])
+    # robot 1 sees the drum's near half-circle: returns up to its 0.4 m radius around the landmark,
+    # wider than a P3-DX seen end-on (0.38 m across, returns within 0.2 m of the axis)
+    ii, jj = np.nonzero(beacon[1])
+    x, y = (ii - 50 + 0.5) * 0.1, (jj - 50 + 0.5) * 0.1
+    r = np.hypot(x - 2.5, y)
+    assert np.all(r < 0.4 + 0.1) and np.abs(y).max() > 0.3
+    ii, jj = np.nonzero(robot[1])
+    assert np.abs((jj - 50 + 0.5) * 0.1).max() < 0.3

@@ -48,3 +48,31 @@ def test_bad_series():
         m.trailing_mean([0, 0], [0.1, 0.2])
     with pytest.raises(ValueError):
         m.trailing_mean([0, 1], [0.1, np.nan])
+
+
+def _hexagon_around(centre, radius=2.0, phase=0.3):
+    a = phase + np.arange(6) * np.pi / 3
+    return np.asarray(centre) + radius * np.column_stack([np.cos(a), np.sin(a)])
+
+
+def test_ring_centre_finds_the_landmark_at_the_centre_of_a_hexagon():
+    # mobile robots 0..5 on a 2 m hexagon around the landmark (last row) at the origin
+    pos = np.vstack([_hexagon_around([0.0, 0.0]), [[0.0, 0.0]]])
+    assert m.ring_centre(pos, 2.0) == 6
+
+
+def test_ring_centre_names_the_mobile_robot_a_wrong_ring_formed_around():
+    # the failure seen in learned circle runs: robot 2 sits 2 m from the landmark with five mobiles
+    # and the landmark on the hexagon around it (the landmark at the origin is one of its vertices)
+    c = 2.0 * np.array([np.cos(1.8), np.sin(1.8)])
+    ring = _hexagon_around(c, phase=np.arctan2(-c[1], -c[0]))  # vertex 0 lands on the origin
+    assert np.allclose(ring[0], 0.0, atol=1e-12)
+    pos = np.vstack([ring[1:3], [c], ring[3:], [ring[0]]])  # robot 2 is the centre, landmark last
+    assert m.ring_centre(pos, 2.0) == 2
+
+
+def test_ring_centre_rejects_bad_shapes():
+    with pytest.raises(ValueError, match="shape"):
+        m.ring_centre(np.zeros((1, 2)), 2.0)
+    with pytest.raises(ValueError, match="shape"):
+        m.ring_centre(np.zeros((4, 3)), 2.0)

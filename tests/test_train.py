@@ -66,6 +66,39 @@ def test_bad_configs_are_named():
         make_config({"batch_size": 0})
     with pytest.raises(ValueError, match="episodes"):
         make_config({"episodes": "many"})
+    with pytest.raises(ValueError, match="landmark_body"):
+        make_config({"landmark_body": "tree"})
+
+
+def test_warm_start_copies_the_init_policy_and_records_it(tmp_path):
+    import hashlib
+
+    from bulletform.policy import FormationPolicy
+    from bulletform.policy.checkpoint import save_policy
+
+    torch.manual_seed(123)
+    init = FormationPolicy()
+    save_policy(tmp_path / "init.pt", init, {"task": "circle"})
+    sha = hashlib.sha256((tmp_path / "init.pt").read_bytes()).hexdigest()
+    # no gradient steps: the run's policy must be the init policy itself, not seed-0 weights
+    cfg = load_config(
+        SMOKE,
+        ["episodes=1", "threads=1", "updates_per_episode=0", "task=circle"]
+        + ["landmark_body=beacon", f"init_policy={tmp_path / 'init.pt'}"],
+    )
+    t = DaggerTrainer(cfg, tmp_path / "r")
+    try:
+        t.train()
+    finally:
+        t.close()
+    pol = load_policy(tmp_path / "r" / "policy.pt")
+    for k, v in init.state_dict().items():
+        assert torch.equal(pol.model.state_dict()[k], v), k
+    assert pol.metadata["init_policy"] == {"source": str(tmp_path / "init.pt"), "sha256": sha}
+    assert pol.env_kwargs == {"landmark_body": "beacon"}
+    with pytest.raises(FileNotFoundError, match="nowhere.pt"):
+        DaggerTrainer(load_config(SMOKE, ["init_policy=nowhere.pt"]), tmp_path / "r2")
+    assert not (tmp_path / "r2").exists()  # nothing written for a bad init
 
 
 def test_run_dir_and_resume_refusals(tmp_path, capsys):
@@ -80,3 +113,19 @@ def test_run_dir_and_resume_refusals(tmp_path, capsys):
     other.mkdir()
     (other / "something").write_text("x")
     assert main(["--config", SMOKE, "--run-dir", str(other)]) == 2
+
+
+def test_resume_accepts_runs_from_before_a_config_key_existed(tmp_path):
+    run(tmp_path / "r", 1)
+    path = tmp_path / "r" / "checkpoint.pt"
+    ckpt = torch.load(path, weights_only=True)
+    for key in ("landmark_body", "init_policy"):  # keys added to TrainConfig later
+        del ckpt["train_config"][key]
+    torch.save(ckpt, path)
+    run(tmp_path / "r", 2, resume=True)  # missing keys count as their defaults
+    assert torch.load(path, weights_only=True)["episode"] == 2
+    ckpt = torch.load(path, weights_only=True)
+    ckpt["train_config"]["landmark_body"] = "beacon"  # a real difference is still refused
+    torch.save(ckpt, path)
+    with pytest.raises(ValueError, match="landmark_body"):
+        run(tmp_path / "r", 3, resume=True)

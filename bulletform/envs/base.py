@@ -68,6 +68,7 @@ class FormationEnvBase(gym.Env):
         start_radius: float = START_RADIUS_M,
         physics_hz: float = 240.0,
         render_size: int = 480,
+        landmark_body: str = "robot",
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -85,7 +86,8 @@ class FormationEnvBase(gym.Env):
         self.lidar = Lidar(LidarConfig.from_any(lidar))
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
-        self.world = World(dt, physics_hz)
+        self.landmark_body = landmark_body  # "robot" (paper) or "beacon" (LIDAR-distinct drum)
+        self.world = World(dt, physics_hz, landmark_body)
         self.observation_space = spaces.Dict(
             {
                 "occupancy": spaces.Box(0, 1, (n, MAP_SIZE, MAP_SIZE), np.uint8),

@@ -14,6 +14,9 @@ class CircleFormationEnv(FormationEnvBase):
     hexagon of radius ``d_star`` (2 m) around it; ``formation_error`` is the mean over the six
     radial distances (target d*) and the six consecutive chords by angle (target d*), over d*.
     Spaces, start, info and arguments as in :class:`~bulletform.envs.formation.FormationEnv`.
+    With the paper's ``landmark_body="robot"`` the landmark looks like any other robot to LIDAR,
+    so a learned policy cannot tell which neighbour to circle; the shipped circle policy was
+    trained with ``landmark_body="beacon"`` (README, "Circle: which robot is the landmark?").
     """
 
     def __init__(self, d_star: float = D_STAR_M, num_mobile: int = 6, **common):

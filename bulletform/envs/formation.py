@@ -49,8 +49,11 @@ class FormationEnv(FormationEnvBase):
     ``num_robots`` (5, any integer >= 2), ``d_star`` (2.0 m), ``dt`` (0.05 s), ``max_wheel_speed``
     (1.2 m/s), ``lidar`` (:class:`~bulletform.sim.lidar.LidarConfig` or dict), ``render_mode``
     (None or "rgb_array"), ``observe`` (True; False skips the LIDAR and returns empty maps),
-    ``start_radius`` (5.0 m), ``physics_hz`` (240), ``render_size`` (480 px).
-    Unknown keywords raise ``TypeError``.
+    ``start_radius`` (5.0 m), ``physics_hz`` (240), ``render_size`` (480 px), ``landmark_body``
+    ("robot", the paper's stationary P3-DX; or "beacon", a stationary P3-DX carrying a drum of
+    radius 0.4 m at 0.40-0.80 m height that other robots' LIDARs tell apart from a robot — it
+    matters only for the line and circle tasks, whose landmarks it shapes; ``urdf/README.md``).
+    Unknown keywords raise ``TypeError``; an unknown ``landmark_body`` raises ``ValueError``.
 
     ## Version History
     * v0: initial version.

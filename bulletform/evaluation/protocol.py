@@ -147,6 +147,9 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
             raise ValueError(
                 f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"
             )
+    env_kwargs = {} if controller == "expert" else controller.env_kwargs
+    if env_kwargs:
+        extra["env_kwargs"] = env_kwargs
     res = run_trial(
         trial.task,
         controller,
@@ -154,6 +157,7 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
         trial.seed,
         trial.duration_s,
         record=trial.record,
+        env_kwargs=env_kwargs,
         render_every=ANIMATION_EVERY if trial.animate else 0,
     )
     rec, frames = res.pop("record", None), res.pop("frames", None)

@@ -7,6 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bulletform.constants import D_STAR_M
+from bulletform.metrics import ring_centre
+
 PAPER = {
     "expert_n5": {"group_error": 1.76, "t_converge": 12.9},
     "learned_n5": {"group_error": 3.12, "t_converge": 18.2},
@@ -42,6 +45,29 @@ def _rows(results, group, controller_is_expert, task="triangulation", n=None):
         and (r["controller"] == "expert") == controller_is_expert
         and (n is None or r["num_robots"] == n)
     ]
+
+
+def _circle_centres(results: list[dict]) -> list[str]:
+    """Lines saying, per controller, around which robot the final circle formed (rows with positions)."""
+    out = []
+    for expert in (False, True):
+        rows = [r for r in _rows(results, "shapes", expert, "circle") if "final_positions" in r]
+        if not rows:
+            continue
+        lm = [
+            ring_centre(r["final_positions"], D_STAR_M) == len(r["final_positions"]) - 1
+            for r in rows
+        ]
+        err = 100 * np.array([r["group_error"] for r in rows])
+        on, off = err[np.array(lm)], err[~np.array(lm)]
+        out.append(
+            f"Circle, {'expert' if expert else 'learned'}: the final ring is centred on the landmark "
+            f"in {sum(lm)} of {len(rows)} starts (mean Ē_g/d* "
+            f"{on.mean() if len(on) else float('nan'):.2f} %) and on a mobile robot in "
+            f"{len(off)} (mean {off.mean() if len(off) else float('nan'):.2f} %); "
+            "ring centre = the robot the others lie closest to d* from (`metrics.ring_centre`)."
+        )
+    return out + ([""] if out else [])
 
 
 def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
@@ -142,6 +168,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
                 f"| {task} | {cells[0]} | {cells[1]} | {p[0]} ± {p[1]} | {a[0]} ± {a[1]} |"
             )
         lines.append("")
+        lines += _circle_centres(results)
     text = "\n".join(lines)
     (out_dir / "summary.md").write_text(text)
     (out_dir / "results.json").write_text(json.dumps(results, indent=1))

@@ -40,7 +40,8 @@ def run_trial(
     """Run one episode. ``controller`` is ``"expert"`` or an object with ``act(obs) -> (N, 2)``.
 
     Returns the metrics of :func:`bulletform.metrics.summarize` plus ``seed``, ``num_robots``,
-    ``final_error`` and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
+    ``final_error``, ``start_positions`` and ``final_positions`` (``(N, 2)`` m as nested lists, mm
+    precision; mobile robots first, then landmarks) and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
     ``render_every > 0`` also returns ``"frames"``: the env's ``rgb_array`` image every that many steps
     (``uint8 (F, 320, 320, 3)``); rendering only reads the simulation, so the metrics are unchanged.
     """
@@ -53,6 +54,7 @@ def run_trial(
         obs, info = env.reset(seed=int(seed))
         steps = int(round(duration_s / env.dt))
         times, errors = [info["time"]], [info["formation_error"]]
+        start = info["positions"].copy()
         rec = EpisodeRecorder(task, env.d_star, env.dt, info["landmark_mask"]) if record else None
         frames = []
         for k in range(steps):
@@ -81,7 +83,13 @@ def run_trial(
                 info["edges"],
             )
         out = summarize(np.array(times), np.array(errors))
-        out.update(seed=int(seed), num_robots=env.num_robots, final_error=float(errors[-1]))
+        out.update(
+            seed=int(seed),
+            num_robots=env.num_robots,
+            final_error=float(errors[-1]),
+            start_positions=np.round(start, 3).tolist(),
+            final_positions=np.round(info["positions"], 3).tolist(),
+        )
         if rec is not None:
             out["record"] = rec.finish()
         if render_every:

@@ -50,6 +50,10 @@ class TrainConfig:
     """log a few occupancy maps every this many episodes"""
     lidar_noise_std_m: float = 0.03
     """LIDAR range noise during training, metres"""
+    landmark_body: str = "robot"
+    """what landmarks look like to LIDAR: robot (the paper's stationary P3-DX) or beacon (one carrying a drum)"""
+    init_policy: str = ""
+    """start a new run from these weights (a policy file or shipped name) instead of random ones"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -71,6 +75,7 @@ class TrainConfig:
             "eval_other_num_robots": self.eval_other_num_robots >= 2,
             "image_every": self.image_every >= 0,
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
+            "landmark_body": self.landmark_body in ("robot", "beacon"),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -19,14 +19,22 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from bulletform.evaluation.protocol import policy_fingerprint
 from bulletform.evaluation.rollout import make_env, run_trial
 from bulletform.learning.config import TrainConfig
 from bulletform.learning.dataset import TeamDataset
-from bulletform.policy.checkpoint import Policy, atomic_torch_save, save_policy
+from bulletform.policy.checkpoint import (
+    Policy,
+    atomic_torch_save,
+    load_policy,
+    resolve,
+    save_policy,
+)
 from bulletform.policy.model import FormationPolicy, gso_to_edge_index
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
+INIT_POLICY = "init_policy.json"  # provenance of the warm-start weights (TrainConfig.init_policy)
 TRAIN_FORMAT = "bulletform-train"
 
 
@@ -49,10 +57,12 @@ class DaggerTrainer:
         self.cfg = config
         self.run_dir = Path(run_dir)
         torch.set_num_threads(config.threads)
+        self.env_kwargs = {"landmark_body": config.landmark_body}
         self.env = make_env(
             config.task,
             config.num_robots if config.task == "triangulation" else None,
             lidar={"noise_std_m": config.lidar_noise_std_m},
+            **self.env_kwargs,
         )
         self.n = self.env.num_robots
         self.mobile = ~self.env.landmark_mask
@@ -69,8 +79,11 @@ class DaggerTrainer:
                 raise FileExistsError(
                     f"{self.run_dir} already holds a run; use --resume or another --run-dir"
                 )
+            init = self._init_weights(config.init_policy) if config.init_policy else None
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
+            if init is not None:
+                (self.run_dir / INIT_POLICY).write_text(json.dumps(init, indent=2))
         self.data = TeamDataset(self.run_dir / "dataset", self.n, self.env.landmark_mask)
         if resume:
             self.data.truncate(self._resume_count)
@@ -80,6 +93,18 @@ class DaggerTrainer:
         if not resume:
             rows = "\n".join(f"|{k}|{v}|" for k, v in config.to_dict().items())
             self.writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")
+
+    def _init_weights(self, name_or_path: str) -> dict:
+        """Warm start: copy the weights of a policy file or shipped name; returns its provenance."""
+        path = resolve(name_or_path)
+        init = load_policy(path)
+        if init.model.config != self.model.config:
+            raise ValueError(
+                f"init_policy {name_or_path!r}: architecture {init.model.config} differs from "
+                f"{self.model.config}"
+            )
+        self.model.load_state_dict(init.model.state_dict())
+        return {"source": str(name_or_path), "sha256": policy_fingerprint(path)}
 
     # ---- checkpoints --------------------------------------------------------------------
     def _load(self, path: Path) -> None:
@@ -93,7 +118,10 @@ class DaggerTrainer:
             raise ValueError(
                 f"--resume: {path} is corrupt or not a training checkpoint ({exc})"
             ) from exc
-        saved = data["train_config"]
+        # keys added to TrainConfig after the run started behaved as their defaults
+        defaults = TrainConfig().to_dict()
+        saved = {**{k: defaults[k] for k in defaults if k not in data["train_config"]}}
+        saved.update(data["train_config"])
         if saved != self.cfg.to_dict():
             diff = {
                 k: (saved.get(k), v) for k, v in self.cfg.to_dict().items() if saved.get(k) != v
@@ -136,6 +164,12 @@ class DaggerTrainer:
             "train_config": self.cfg.to_dict(),
             "code_version": __version__,
             "history": self.history[-1] if self.history else None,
+            "env_kwargs": dict(self.env_kwargs),
+            "init_policy": (
+                json.loads((self.run_dir / INIT_POLICY).read_text())
+                if (self.run_dir / INIT_POLICY).is_file()
+                else None
+            ),
         }
 
     # ---- Algorithm 1 ------------------------------------------------------------------
@@ -212,7 +246,7 @@ class DaggerTrainer:
 
     def evaluate(self, episode: int) -> dict:
         cfg = self.cfg
-        policy = Policy(self.model.eval(), {"task": cfg.task})
+        policy = Policy(self.model.eval(), {"task": cfg.task, "env_kwargs": self.env_kwargs})
         sizes = [self.n] + ([cfg.eval_other_num_robots] if cfg.task == "triangulation" else [])
         out = {}
         for n in sizes:
@@ -223,6 +257,7 @@ class DaggerTrainer:
                     n if cfg.task == "triangulation" else None,
                     seed=10_000_000 + s,
                     duration_s=cfg.eval_duration_s,
+                    env_kwargs=self.env_kwargs,
                 )
                 for s in range(cfg.eval_trials)
             ]

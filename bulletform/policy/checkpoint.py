@@ -104,6 +104,8 @@ class Policy:
         self.model = model.eval()
         self.metadata = metadata or {}
         self.task = self.metadata.get("task")
+        # environment keywords the policy was trained with (e.g. landmark_body); evaluation uses them
+        self.env_kwargs = dict(self.metadata.get("env_kwargs") or {})
         self._fast = None
         if fast:
             from bulletform.policy.fast import FastPolicy

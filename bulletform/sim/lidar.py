@@ -67,10 +67,12 @@ class LidarConfig:
 @dataclass(frozen=True)
 class BodyBoxes:
     """Oriented bounding boxes of the robots, for culling: box ``k`` is ``centres[k] + rotations[k] @ q``
-    for ``lo <= q <= hi``. ``centres (N, 3)`` m, ``rotations (N, 3, 3)`` body to world, ``lo, hi (3,)`` m.
+    for ``lo <= q <= hi``. ``centres (N, 3)`` m, ``rotations (N, 3, 3)`` body to world, ``lo, hi (3,)``
+    m shared by all robots, or ``(N, 3)`` per robot when their shapes differ (beacon landmarks).
 
-    ``part_lo, part_hi (K, 3)``: optional tighter boxes, one per collision shape (link), in the
-    same body frame and inside ``lo..hi``; a ray that misses all of them cannot hit the robot.
+    ``part_lo, part_hi (K, 3)`` (or ``(N, K, 3)``): optional tighter boxes, one per collision shape
+    (link), in the same body frame and inside ``lo..hi``; a ray that misses all of them cannot hit
+    the robot.
     """
 
     centres: np.ndarray
@@ -80,10 +82,18 @@ class BodyBoxes:
     part_lo: np.ndarray | None = None
     part_hi: np.ndarray | None = None
 
+    @property
+    def per_robot(self) -> bool:
+        """True when every robot has its own ``lo, hi`` (and parts)."""
+        return np.ndim(self.lo) == 2
+
     def corners(self) -> np.ndarray:
         """World coordinates ``(N, 8, 3)`` of every box's corners."""
-        q = np.array(np.meshgrid(*zip(self.lo, self.hi, strict=True), indexing="ij")).reshape(3, 8)
-        return self.centres[:, None, :] + np.einsum("nab,bk->nka", self.rotations, q)
+        n = len(self.centres)
+        lo, hi = np.broadcast_to(self.lo, (n, 3)), np.broadcast_to(self.hi, (n, 3))
+        bits = np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, 8).T
+        q = lo[:, None, :] + bits[None] * (hi - lo)[:, None, :]  # (N, 8, 3) body frame
+        return self.centres[:, None, :] + np.einsum("nab,nkb->nka", self.rotations, q)
 
     @classmethod
     def cylinders(cls, positions: np.ndarray, radius_m: float, top_m: float) -> BodyBoxes:
@@ -106,7 +116,8 @@ def inverse_direction(direction: np.ndarray) -> np.ndarray:
 
 def slab_intersection(origin, inv_direction, lo, hi, t_min, t_max):
     """Ray-box intersection by the slab method: where ``origin + t * direction`` (box frame) lies in
-    ``lo <= q <= hi (3,)``, clipped to ``[t_min, t_max]``. ``origin, inv_direction (3, M)``, axis first
+    ``lo <= q <= hi`` (``(3,)``, or ``(3, M)`` one box per ray), clipped to ``[t_min, t_max]``.
+    ``origin, inv_direction (3, M)``, axis first
     (contiguous rows are fast in numpy); ``inv_direction`` from :func:`inverse_direction` of unit
     directions, so ``t`` is in metres. Returns ``t_enter, t_exit (M,)``; a ray meets the box iff
     ``t_enter < t_exit``."""
@@ -229,15 +240,26 @@ class Lidar:
         # ray directions and origins in the target's box frame
         inv_d = inverse_direction(np.einsum("kab,kb->ak", m[pair], self._dir_body[ray]))
         o_box = np.ascontiguousarray(ol[pair].T)  # (3, M)
+        # per-ray box bounds (3, M) when the robots' shapes differ, else the shared (3,)
+        per_ray = (lambda a: np.ascontiguousarray(a[jj[pair]].T)) if boxes.per_robot else None
         t_enter, t_exit = slab_intersection(
-            o_box, inv_d, boxes.lo, boxes.hi, self._start[ray], self._ground_end[ray]
+            o_box,
+            inv_d,
+            per_ray(boxes.lo) if per_ray else boxes.lo,
+            per_ray(boxes.hi) if per_ray else boxes.hi,
+            self._start[ray],
+            self._ground_end[ray],
         )
         hit = np.flatnonzero(t_enter < t_exit)
         pair, ray, t_exit = pair[hit], ray[hit], t_exit[hit]
         if boxes.part_lo is not None:  # keep rays that meet a link's box; end at the last link exit
             o_box, inv_d, t_start = o_box[:, hit], inv_d[:, hit], self._start[ray]
             end = np.full(len(ray), -np.inf)
-            for lo, hi in zip(boxes.part_lo, boxes.part_hi, strict=True):
+            for k in range(boxes.part_lo.shape[-2]):
+                if per_ray:
+                    lo, hi = per_ray(boxes.part_lo[:, k]), per_ray(boxes.part_hi[:, k])
+                else:
+                    lo, hi = boxes.part_lo[k], boxes.part_hi[k]
                 t_in, t_out = slab_intersection(o_box, inv_d, lo, hi, t_start, t_exit)
                 end = np.where((t_in < t_out) & (t_out > end), t_out, end)
             hit = np.flatnonzero(end > -np.inf)

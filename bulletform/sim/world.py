@@ -1,7 +1,8 @@
 """A pybullet DIRECT world: ground plane plus N P3-DX robots with velocity-driven wheels.
 
 One client per World; every call passes ``physicsClientId``. Physics runs at ``physics_hz``
-with ``round(physics_hz * dt)`` substeps per control period.
+with ``round(physics_hz * dt)`` substeps per control period. Landmarks (fixed robots) are P3-DXs
+too, or with ``landmark_body="beacon"`` P3-DXs carrying a drum that LIDAR tells apart.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from bulletform.constants import WHEEL_RADIUS_M
 
 URDF_DIR = Path(__file__).resolve().parent.parent / "data" / "urdf"
 ROBOT_URDF = URDF_DIR / "p3dx.urdf"
+BODY_URDFS = {"robot": ROBOT_URDF, "beacon": URDF_DIR / "beacon.urdf"}
 LEFT_WHEEL, RIGHT_WHEEL = 0, 1  # joint indices in p3dx.urdf
 WHEEL_MAX_TORQUE_NM = (
     40.0  # motor torque limit; strong enough to track commands within a substep or two
@@ -23,8 +25,9 @@ WHEEL_MAX_TORQUE_NM = (
 
 
 @cache
-def robot_link_bounds(margin_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
-    """Boxes ``lo, hi (K, 3)`` m around each of the robot's K collision shapes, in its base (COM) frame.
+def robot_link_bounds(margin_m: float = 0.01, body: str = "robot") -> tuple[np.ndarray, np.ndarray]:
+    """Boxes ``lo, hi (K, 3)`` m around each of the K collision shapes of a ``body`` (a key of
+    ``BODY_URDFS``), in its base (COM) frame.
 
     Measured once per process from the link AABBs (which include Bullet's collision margins) of a
     robot at rest pose in a scratch client, widened by ``margin_m`` (wheels spin: their 32-gon
@@ -33,7 +36,7 @@ def robot_link_bounds(margin_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
     c = p.connect(p.DIRECT)
     try:
         body = p.loadURDF(
-            str(ROBOT_URDF),
+            str(BODY_URDFS[body]),
             [0, 0, WHEEL_RADIUS_M],
             useFixedBase=True,
             flags=p.URDF_USE_INERTIA_FROM_FILE,
@@ -54,19 +57,25 @@ def robot_link_bounds(margin_m: float = 0.01) -> tuple[np.ndarray, np.ndarray]:
 class World:
     """Owns one pybullet client. ``build()`` (re)creates the scene; ``close()`` is idempotent."""
 
-    def __init__(self, dt: float = 0.05, physics_hz: float = 240.0):
+    def __init__(self, dt: float = 0.05, physics_hz: float = 240.0, landmark_body: str = "robot"):
+        if landmark_body not in BODY_URDFS:
+            raise ValueError(
+                f"landmark_body must be one of {sorted(BODY_URDFS)}, got {landmark_body!r}"
+            )
+        self.landmark_body = landmark_body  # what fixed robots look like: "robot" or "beacon"
         self.dt = dt
         self.substeps = max(1, int(round(physics_hz * dt)))
         self.physics_dt = dt / self.substeps
         self.client = p.connect(p.DIRECT)
         self.robots: list[int] = []
+        self.kinds: list[str] = []  # per robot: "robot" or "beacon" (a key of BODY_URDFS)
         self.ground = -1
         self.settle_substeps = 24  # 0.1 s at 240 Hz of standing still after placing the robots
 
     def build(self, positions: np.ndarray, headings: np.ndarray, fixed: np.ndarray) -> None:
         """Reset the simulation and place one robot per row of ``positions (N, 2)`` m, ``headings (N,)`` rad.
 
-        Robots with ``fixed[i]`` have a fixed base (landmarks never move).
+        Robots with ``fixed[i]`` have a fixed base (landmarks never move) and are ``landmark_body``.
         """
         c = self.client
         p.resetSimulation(physicsClientId=c)
@@ -81,9 +90,10 @@ class World:
         self.ground = p.createMultiBody(0, plane, physicsClientId=c)
         p.changeDynamics(self.ground, -1, lateralFriction=1.0, physicsClientId=c)
         self.robots = []
-        for (x, y), th, fix in zip(positions, headings, fixed, strict=True):
+        self.kinds = [self.landmark_body if f else "robot" for f in fixed]
+        for (x, y), th, fix, kind in zip(positions, headings, fixed, self.kinds, strict=True):
             body = p.loadURDF(
-                str(ROBOT_URDF),
+                str(BODY_URDFS[kind]),
                 [float(x), float(y), WHEEL_RADIUS_M],
                 p.getQuaternionFromEuler([0, 0, float(th)]),
                 useFixedBase=bool(fix),
@@ -147,8 +157,19 @@ class World:
             xyz, q = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
             centres[k] = xyz
             rot[k] = np.reshape(p.getMatrixFromQuaternion(q), (3, 3))
-        part_lo, part_hi = robot_link_bounds()
-        return BodyBoxes(centres, rot, part_lo.min(axis=0), part_hi.max(axis=0), part_lo, part_hi)
+        kinds = sorted(set(self.kinds))
+        if len(kinds) <= 1:  # one body shape: boxes shared by all robots
+            part_lo, part_hi = robot_link_bounds(body=kinds[0] if kinds else "robot")
+            return BodyBoxes(
+                centres, rot, part_lo.min(axis=0), part_hi.max(axis=0), part_lo, part_hi
+            )
+        # several shapes: per-robot boxes; shorter part lists are padded by repeating a part
+        bounds = {k: robot_link_bounds(body=k) for k in kinds}
+        parts = max(len(lo) for lo, _ in bounds.values())
+        pad = lambda a: np.concatenate([a, np.repeat(a[:1], parts - len(a), axis=0)])  # noqa: E731
+        part_lo = np.stack([pad(bounds[k][0]) for k in self.kinds])
+        part_hi = np.stack([pad(bounds[k][1]) for k in self.kinds])
+        return BodyBoxes(centres, rot, part_lo.min(axis=1), part_hi.max(axis=1), part_lo, part_hi)
 
     def close(self) -> None:
         if self.client is not None and self.client >= 0:
