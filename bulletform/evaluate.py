@@ -78,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def one_off(args) -> int:
     from bulletform.evaluation.protocol import Trial, check_policies, run_trials
+    from bulletform.evaluation.report import circle_centre_lines
 
     trials_n = 10 if args.trials is None else args.trials
     duration = 60.0 if args.duration is None else args.duration
@@ -116,6 +117,8 @@ def one_off(args) -> int:
     )
     print(f"  T_converge(5%) = {med('t_converge_5')}")
     print(f"  T_settle(5%)   = {med('t_settle_5')}")
+    for line in circle_centre_lines(rows):
+        print(f"  {line}")
     (out / "results.json").write_text(json.dumps(rows, indent=1))
     return 0
 

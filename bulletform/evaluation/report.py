@@ -47,11 +47,18 @@ def _rows(results, group, controller_is_expert, task="triangulation", n=None):
     ]
 
 
-def _circle_centres(results: list[dict]) -> list[str]:
-    """Lines saying, per controller, around which robot the final circle formed (rows with positions)."""
+def circle_centre_lines(results: list[dict]) -> list[str]:
+    """Lines saying, per controller, around which robot the final circle formed (circle rows with
+    positions, any group)."""
     out = []
     for expert in (False, True):
-        rows = [r for r in _rows(results, "shapes", expert, "circle") if "final_positions" in r]
+        rows = [
+            r
+            for r in results
+            if r["task"] == "circle"
+            and (r["controller"] == "expert") == expert
+            and "final_positions" in r
+        ]
         if not rows:
             continue
         lm = [
@@ -168,7 +175,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
                 f"| {task} | {cells[0]} | {cells[1]} | {p[0]} ± {p[1]} | {a[0]} ± {a[1]} |"
             )
         lines.append("")
-        lines += _circle_centres(results)
+        lines += circle_centre_lines(results)
     text = "\n".join(lines)
     (out_dir / "summary.md").write_text(text)
     (out_dir / "results.json").write_text(json.dumps(results, indent=1))
