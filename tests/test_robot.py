@@ -21,7 +21,14 @@ def test_every_urdf_loads_and_steps_without_warnings(urdf, capfd):
         out = capfd.readouterr()
         text = (out.out + out.err).lower()
         assert "warning" not in text and "error" not in text, text
-        assert p.getNumJoints(body, physicsClientId=c) == 4
+        # the beacon is the P3-DX plus a mast and a drum: its first four joints are the robot's
+        names = [
+            p.getJointInfo(body, j, physicsClientId=c)[1].decode()
+            for j in range(p.getNumJoints(body, physicsClientId=c))
+        ]
+        robot = ["left_wheel_joint", "right_wheel_joint", "caster_joint", "velodyne_joint"]
+        extra = {"p3dx.urdf": [], "beacon.urdf": ["mast_joint", "drum_joint"]}[urdf.name]
+        assert names == robot + extra
     finally:
         p.disconnect(c)
 
