@@ -69,6 +69,7 @@ class World:
         self.client = p.connect(p.DIRECT)
         self.robots: list[int] = []
         self.kinds: list[str] = []  # per robot: "robot" or "beacon" (a key of BODY_URDFS)
+        self._boxes_for, self._boxes = None, None  # culling boxes of the shapes in self.kinds
         self.ground = -1
         self.settle_substeps = 24  # 0.1 s at 240 Hz of standing still after placing the robots
 
@@ -157,19 +158,26 @@ class World:
             xyz, q = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
             centres[k] = xyz
             rot[k] = np.reshape(p.getMatrixFromQuaternion(q), (3, 3))
-        kinds = sorted(set(self.kinds))
-        if len(kinds) <= 1:  # one body shape: boxes shared by all robots
-            part_lo, part_hi = robot_link_bounds(body=kinds[0] if kinds else "robot")
-            return BodyBoxes(
-                centres, rot, part_lo.min(axis=0), part_hi.max(axis=0), part_lo, part_hi
-            )
-        # several shapes: per-robot boxes; shorter part lists are padded by repeating a part
-        bounds = {k: robot_link_bounds(body=k) for k in kinds}
-        parts = max(len(lo) for lo, _ in bounds.values())
-        pad = lambda a: np.concatenate([a, np.repeat(a[:1], parts - len(a), axis=0)])  # noqa: E731
-        part_lo = np.stack([pad(bounds[k][0]) for k in self.kinds])
-        part_hi = np.stack([pad(bounds[k][1]) for k in self.kinds])
-        return BodyBoxes(centres, rot, part_lo.min(axis=1), part_hi.max(axis=1), part_lo, part_hi)
+        return BodyBoxes(centres, rot, *self._shape_boxes())
+
+    def _shape_boxes(self):
+        """``lo, hi, part_lo, part_hi`` of the robots' shapes: shared when all robots have one shape,
+        else per robot (shorter part lists padded by repeating a part). Fixed by ``build()``."""
+        key = tuple(self.kinds)
+        if self._boxes_for != key:
+            kinds = sorted(set(key))
+            if len(kinds) <= 1:
+                part_lo, part_hi = robot_link_bounds(body=kinds[0] if kinds else "robot")
+                self._boxes = (part_lo.min(axis=0), part_hi.max(axis=0), part_lo, part_hi)
+            else:
+                bounds = {k: robot_link_bounds(body=k) for k in kinds}
+                parts = max(len(lo) for lo, _ in bounds.values())
+                pad = lambda a: np.concatenate([a, np.repeat(a[:1], parts - len(a), axis=0)])  # noqa: E731
+                part_lo = np.stack([pad(bounds[k][0]) for k in key])
+                part_hi = np.stack([pad(bounds[k][1]) for k in key])
+                self._boxes = (part_lo.min(axis=1), part_hi.max(axis=1), part_lo, part_hi)
+            self._boxes_for = key
+        return self._boxes
 
     def close(self) -> None:
         if self.client is not None and self.client >= 0:
