@@ -119,9 +119,7 @@ class DaggerTrainer:
                 f"--resume: {path} is corrupt or not a training checkpoint ({exc})"
             ) from exc
         # keys added to TrainConfig after the run started behaved as their defaults
-        defaults = TrainConfig().to_dict()
-        saved = {**{k: defaults[k] for k in defaults if k not in data["train_config"]}}
-        saved.update(data["train_config"])
+        saved = {**TrainConfig().to_dict(), **data["train_config"]}
         if saved != self.cfg.to_dict():
             diff = {
                 k: (saved.get(k), v) for k, v in self.cfg.to_dict().items() if saved.get(k) != v
