@@ -185,7 +185,9 @@ def bench_policy(reps: int) -> dict:
     return out
 
 
-def bench_closed_loop(steps: int) -> dict:
+def bench_closed_loop(steps: int, repeats: int) -> dict:
+    """Simulated seconds per wall second over ``steps`` control steps from the same start, the
+    median of ``repeats`` runs per N and controller (each run in a fresh environment)."""
     from bulletform.envs import FormationEnv
     from bulletform.policy.checkpoint import Policy, load_policy
     from bulletform.policy.model import FormationPolicy
@@ -195,19 +197,27 @@ def bench_closed_loop(steps: int) -> dict:
         which = "shipped triangulation (fast fp32)"
     except FileNotFoundError:
         policy, which = Policy(FormationPolicy(), fast=True), "untrained (no shipped weights)"
-    out = {"policy": which, "sim_s_per_wall_s": {}, "expert_sim_s_per_wall_s": {}}
+    out = {
+        "policy": which,
+        "repeats": repeats,
+        "sim_s_per_wall_s": {},
+        "expert_sim_s_per_wall_s": {},
+    }
     for n in (5, 9, 20):
         for key, observe in (("sim_s_per_wall_s", True), ("expert_sim_s_per_wall_s", False)):
-            env = FormationEnv(num_robots=n, observe=observe)
-            try:
-                obs, info = env.reset(seed=0)
-                t = time.perf_counter()
-                for _ in range(steps):
-                    act = policy.act(obs) if observe else info["expert_action"]
-                    obs, _, _, _, info = env.step(act)
-                out[key][str(n)] = steps * env.dt / (time.perf_counter() - t)
-            finally:
-                env.close()
+            rates = []
+            for _ in range(repeats):
+                env = FormationEnv(num_robots=n, observe=observe)
+                try:
+                    obs, info = env.reset(seed=0)
+                    t = time.perf_counter()
+                    for _ in range(steps):
+                        act = policy.act(obs) if observe else info["expert_action"]
+                        obs, _, _, _, info = env.step(act)
+                    rates.append(steps * env.dt / (time.perf_counter() - t))
+                finally:
+                    env.close()
+            out[key][str(n)] = float(np.median(rates))
     return out
 
 
@@ -216,6 +226,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="bench/results.json")
     ap.add_argument("--reps", type=int, default=7, help="repetitions per timing (median reported)")
     ap.add_argument("--steps", type=int, default=200, help="closed-loop steps per N")
+    ap.add_argument(
+        "--loop-repeats", type=int, default=3, help="closed-loop runs per N and controller (median)"
+    )
     args = ap.parse_args(argv)
     import pybullet
     import torch
@@ -234,7 +247,7 @@ def main(argv=None) -> int:
         ("env_step", lambda: bench_env_step(args.steps)),
         ("gabriel", lambda: bench_gabriel(args.reps)),
         ("policy", lambda: bench_policy(args.reps)),
-        ("closed_loop", lambda: bench_closed_loop(args.steps)),
+        ("closed_loop", lambda: bench_closed_loop(args.steps, args.loop_repeats)),
     ):
         t = time.time()
         res[name] = fn()

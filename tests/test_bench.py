@@ -1,0 +1,36 @@
+"""``make bench`` smoke run: it writes the keys the performance issue names, and its ray counts
+nest as exact culling requires (timings are reported by the benchmark, never asserted)."""
+
+import json
+
+from bulletform import bench
+
+
+def test_bench_writes_the_issue_keys(tmp_path, capsys):
+    out = tmp_path / "results.json"
+    assert (
+        bench.main(["--out", str(out), "--reps", "1", "--steps", "2", "--loop-repeats", "1"]) == 0
+    )
+    res = json.loads(out.read_text())
+    lidar = res["lidar"]
+    for key in ("maps_per_s", "speedup_vs_full_scan", "speedup_bound_exact_culling"):
+        assert lidar[key] > 0
+    # 9 robots x 16 rings x 900 azimuths; the culled sets are nested inside the full scan
+    assert lidar["rays_full_scan"] == 9 * 16 * 900
+    assert (
+        0
+        < lidar["rays_returning_a_robot"]
+        <= lidar["rays_cast_per_step"]
+        <= lidar["rays_cast_one_box_per_robot"]
+        < lidar["rays_full_scan"]
+    )
+    assert res["gabriel"]["n1000_ms"] > 0
+    assert set(res["gabriel"]["ms_vs_n"]) == {"10", "30", "100", "300", "1000"}
+    pol = res["policy"]
+    assert set(pol["ms_per_robot_step"]) == {"5", "9", "20"}
+    assert pol["fast_vs_eager"] > 0 and pol["fast_max_abs_error"] <= 1e-4
+    loop = res["closed_loop"]
+    for key in ("sim_s_per_wall_s", "expert_sim_s_per_wall_s"):
+        assert set(loop[key]) == {"5", "9", "20"} and min(loop[key].values()) > 0
+    assert res["machine"]["cores"] >= 1 and res["machine"]["torch"]
+    assert "closed loop N=9" in capsys.readouterr().out
