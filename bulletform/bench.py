@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bulletform.machine import cpu_model
+
 
 def _median_time(fn, reps: int, warmup: int = 1) -> float:
     for _ in range(warmup):
@@ -28,16 +30,6 @@ def _median_time(fn, reps: int, warmup: int = 1) -> float:
         fn()
         ts.append(time.perf_counter() - t)
     return float(np.median(ts))
-
-
-def _cpu_model() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor()
 
 
 def bench_lidar(reps: int) -> dict:
@@ -235,7 +227,7 @@ def main(argv=None) -> int:
 
     res = {
         "machine": {
-            "cpu": _cpu_model(),
+            "cpu": cpu_model(),
             "cores": os.cpu_count(),
             "torch": torch.__version__,
             "pybullet": pybullet.getAPIVersion(),

@@ -55,6 +55,17 @@ def test_report_and_record_round_trip(tmp_path):
     rows = run_trials(EXPERT_TRIALS, tmp_path, workers=1)
     text = write_summary(rows, tmp_path, "test")
     assert "| 5 | 2 |" in text and (tmp_path / "results.json").exists()
+    # each row names the CPU it ran on (here: this machine's, read back independently)
+    cpu = next(
+        (
+            ln.split(":", 1)[1].strip()
+            for ln in open("/proc/cpuinfo")
+            if ln.startswith("model name")
+        ),
+        None,
+    )
+    if cpu:
+        assert {r["cpu"] for r in rows} == {cpu} and f"{cpu} (4)" in text
     figs = write_figures(rows, tmp_path)
     assert all((tmp_path / f).exists() for f in figs)
     rec = EpisodeRecord.load(tmp_path / "records" / rows[0]["record"])

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -92,6 +93,12 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     if weights:
         listed = ", ".join(f"{c} `{h[:12]}`" for c, h in weights)
         lines += [f"Policies (SHA-256 of the weights file, first 12 hex digits): {listed}.", ""]
+    cpus = Counter(r.get("cpu", "not recorded") for r in results)
+    listed = ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
+    lines += [
+        f"Trials per CPU model (learned trials are not bit-identical across CPUs): {listed}.",
+        "",
+    ]
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
     for expert in (False, True):
         name = "expert" if expert else "learned policy (trained with N = 5)"
