@@ -197,4 +197,9 @@ def test_summary_says_around_which_robot_circles_formed(tmp_path):
     ]
     text = write_summary(rows, tmp_path, "test")
     assert "Circle, learned: the final ring is centred on the landmark in 1 of 2 starts" in text
-    assert "(mean Ē_g/d* 2.00 %) and on a mobile robot in 1 (mean 30.00 %)" in text
+    assert "(mean Ē_g/d* 2.00 %) and on a mobile robot in 1 (mean Ē_g/d* 30.00 %)" in text
+    text = write_summary(rows[:1], tmp_path, "test")  # no ring off the landmark: no mean of nothing
+    assert (
+        "on the landmark in 1 of 1 starts (mean Ē_g/d* 2.00 %) and on a mobile robot in 0;" in text
+    )
+    assert "nan" not in text

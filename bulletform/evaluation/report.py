@@ -68,11 +68,11 @@ def circle_centre_lines(results: list[dict]) -> list[str]:
         ]
         err = 100 * np.array([r["group_error"] for r in rows])
         on, off = err[np.array(lm)], err[~np.array(lm)]
+        mean = lambda e: f" (mean Ē_g/d* {e.mean():.2f} %)" if len(e) else ""  # noqa: E731
         out.append(
             f"Circle, {'expert' if expert else 'learned'}: the final ring is centred on the landmark "
-            f"in {sum(lm)} of {len(rows)} starts (mean Ē_g/d* "
-            f"{on.mean() if len(on) else float('nan'):.2f} %) and on a mobile robot in "
-            f"{len(off)} (mean {off.mean() if len(off) else float('nan'):.2f} %); "
+            f"in {len(on)} of {len(rows)} starts{mean(on)} and on a mobile robot in "
+            f"{len(off)}{mean(off)}; "
             "ring centre = the robot the others lie closest to d* from (`metrics.ring_centre`)."
         )
     return out + ([""] if out else [])
