@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import platform
+from functools import lru_cache
 
 
+@lru_cache(maxsize=1)
 def cpu_model() -> str:
     """The CPU's model name from ``/proc/cpuinfo`` (Linux), else ``platform.processor()``."""
     try:

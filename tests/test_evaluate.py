@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -56,14 +57,17 @@ def test_report_and_record_round_trip(tmp_path):
     text = write_summary(rows, tmp_path, "test")
     assert "| 5 | 2 |" in text and (tmp_path / "results.json").exists()
     # each row names the CPU it ran on (here: this machine's, read back independently)
-    cpu = next(
-        (
+    info = Path("/proc/cpuinfo")
+    names = (
+        [
             ln.split(":", 1)[1].strip()
-            for ln in open("/proc/cpuinfo")
+            for ln in info.read_text().splitlines()
             if ln.startswith("model name")
-        ),
-        None,
+        ]
+        if info.exists()
+        else []
     )
+    cpu = names[0] if names else None
     if cpu:
         assert {r["cpu"] for r in rows} == {cpu} and f"{cpu} (4)" in text
     figs = write_figures(rows, tmp_path)
