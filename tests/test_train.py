@@ -129,3 +129,81 @@ def test_resume_accepts_runs_from_before_a_config_key_existed(tmp_path):
     torch.save(ckpt, path)
     with pytest.raises(ValueError, match="landmark_body"):
         run(tmp_path / "r", 3, resume=True)
+
+
+def test_beta_start_scales_the_paper_schedule():
+    cfg = make_config({"beta_start": 0.5, "beta_decay": 0.9, "beta_every": 10})
+    assert cfg.beta(9) == 0.5 and cfg.beta(10) == pytest.approx(0.45)
+    assert make_config({}).beta(49) == 1.0  # the paper: beta_0 = 1
+    with pytest.raises(ValueError, match="beta_start"):
+        make_config({"beta_start": -0.1})
+
+
+def test_aggregate_dataset_indexes_the_union_in_order(tmp_path):
+    import numpy as np
+
+    from bulletform.learning.dataset import AggregateDataset, TeamDataset
+
+    rng = np.random.default_rng(0)
+    mask = np.array([False, False, True])
+    records = []  # the union written out by hand: prior a (3 kept of 4), prior b (2), own (3)
+    parts = []
+    for name, n, keep in (("a", 4, 3), ("b", 2, 2), ("own", 3, 3)):
+        d = TeamDataset(tmp_path / name, 3, mask)
+        for _ in range(n):
+            rec = (rng.random((3, 100, 100)) < 0.1, rng.random((3, 3)) < 0.5, rng.random((3, 2)))
+            d.append(*rec)
+            records.append(rec)
+        d.flush()
+        records = records[: len(records) - (n - keep)]
+        parts.append((d, keep))
+    priors = [
+        (TeamDataset(tmp_path / k, 3, mask, readonly=True), n) for k, n in (("a", 3), ("b", 2))
+    ]
+    agg = AggregateDataset(priors, parts[2][0])
+    assert agg.count == 8 and agg.prior_count == 5
+    idx = np.array([7, 0, 3, 2, 5, 4])
+    maps, gso, act = agg.get(idx)
+    for row, i in enumerate(idx):
+        m, s, a = records[i]
+        assert np.array_equal(maps[row], m) and np.array_equal(gso[row], s)
+        assert np.allclose(act[row], a.astype(np.float32))
+    with pytest.raises(PermissionError):
+        priors[0][0].append(*records[0])
+    with pytest.raises(ValueError, match="expects 9"):
+        AggregateDataset([(priors[0][0], 9)], parts[2][0])
+
+
+def test_prior_data_joins_the_updates_and_is_recorded(tmp_path, capsys):
+    run(tmp_path / "first", 1)
+    prior = tmp_path / "first" / "dataset"
+    n_prior = torch.load(tmp_path / "first" / "checkpoint.pt", weights_only=True)["dataset_count"]
+    sets = ["threads=1", f"prior_data={prior}"]
+    bad = ["--config", SMOKE, "--set", f"prior_data={tmp_path / 'nowhere'}"]
+    assert main(bad + ["--run-dir", str(tmp_path / "bad")]) == 2
+    assert "nowhere" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    for name, eps in (("straight", [2]), ("split", [1, 2])):
+        for k, e in enumerate(eps):
+            if k > 0:  # the prior run grows between the sessions; D keeps its first cut
+                run(tmp_path / "first", 2, resume=True)
+            cfg = load_config(SMOKE, sets + [f"episodes={e}"])
+            t = DaggerTrainer(cfg, tmp_path / name, resume=k > 0)
+            try:
+                t.train()
+            finally:
+                t.close()
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
+    b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
+    for k in a["policy"]:
+        assert torch.equal(a["policy"][k], b["policy"][k]), k
+    grown = torch.load(tmp_path / "first" / "checkpoint.pt", weights_only=True)["dataset_count"]
+    assert grown > n_prior
+    recorded = json.loads((tmp_path / "split" / "prior_data.json").read_text())
+    assert recorded == [{"path": str(prior), "records": n_prior}]
+    hist = json.loads(b["history"])
+    assert [h["prior_records"] for h in hist] == [n_prior, n_prior]
+    assert load_policy(tmp_path / "split" / "policy.pt").metadata["prior_data"] == recorded
+    # the union changes the mini-batches: same seed without prior data gives other weights
+    run(tmp_path / "alone", 2)
+    c = torch.load(tmp_path / "alone" / "checkpoint.pt", weights_only=True)
+    assert any(not torch.equal(a["policy"][k], c["policy"][k]) for k in a["policy"])

@@ -22,8 +22,10 @@ class TrainConfig:
     """a data sample every this many seconds (paper: 0.05 = every control step)"""
     early_stop_error: float = 0.05
     """end an episode once the 20 s trailing mean of E_g/d* is below this (paper: 5 %)"""
+    beta_start: float = 1.0
+    """beta of the first episodes (paper: 1); below 1 suits a warm start, whose learner already drives"""
     beta_decay: float = 0.9
-    """beta = beta_decay ** floor(e / beta_every) (paper: 0.9)"""
+    """beta = beta_start * beta_decay ** floor(e / beta_every) (paper: 0.9)"""
     beta_every: int = 50
     """episodes between beta decays (paper: 50)"""
     lr: float = 1e-4
@@ -54,6 +56,8 @@ class TrainConfig:
     """what landmarks look like to LIDAR: robot (the paper's stationary P3-DX) or beacon (one carrying a drum)"""
     init_policy: str = ""
     """start a new run from these weights (a policy file or shipped name) instead of random ones"""
+    prior_data: str = ""
+    """comma-separated data-set folders of earlier runs (same task and team) aggregated read-only into D"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -63,6 +67,7 @@ class TrainConfig:
             "episodes": self.episodes >= 1,
             "max_episode_s": self.max_episode_s > 0,
             "sample_every_s": self.sample_every_s > 0,
+            "beta_start": 0.0 <= self.beta_start <= 1.0,
             "beta_decay": 0.0 <= self.beta_decay <= 1.0,
             "beta_every": self.beta_every >= 1,
             "lr": self.lr > 0,
@@ -85,7 +90,11 @@ class TrainConfig:
 
     def beta(self, episode: int) -> float:
         """Probability of following the expert in episode ``episode`` (1-based), paper sec. 4.4."""
-        return self.beta_decay ** (episode // self.beta_every)
+        return self.beta_start * self.beta_decay ** (episode // self.beta_every)
+
+    def prior_data_dirs(self) -> list[str]:
+        """The ``prior_data`` folders, in order."""
+        return [d.strip() for d in self.prior_data.split(",") if d.strip()]
 
     def to_dict(self) -> dict:
         d = asdict(self)

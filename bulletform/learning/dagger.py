@@ -22,7 +22,7 @@ from tqdm import tqdm
 from bulletform.evaluation.protocol import policy_fingerprint
 from bulletform.evaluation.rollout import make_env, run_trial
 from bulletform.learning.config import TrainConfig
-from bulletform.learning.dataset import TeamDataset
+from bulletform.learning.dataset import AggregateDataset, TeamDataset
 from bulletform.policy.checkpoint import (
     Policy,
     atomic_torch_save,
@@ -35,6 +35,7 @@ from bulletform.policy.model import FormationPolicy, gso_to_edge_index
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
 INIT_POLICY = "init_policy.json"  # provenance of the warm-start weights (TrainConfig.init_policy)
+PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their record counts
 TRAIN_FORMAT = "bulletform-train"
 
 
@@ -80,13 +81,20 @@ class DaggerTrainer:
                     f"{self.run_dir} already holds a run; use --resume or another --run-dir"
                 )
             init = self._init_weights(config.init_policy) if config.init_policy else None
+            priors = self._open_priors(None)
             self.run_dir.mkdir(parents=True, exist_ok=True)
+            (self.run_dir / PRIOR_DATA).write_text(
+                json.dumps([{"path": str(d.root), "records": n} for d, n in priors], indent=2)
+            )
             (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
             if init is not None:
                 (self.run_dir / INIT_POLICY).write_text(json.dumps(init, indent=2))
         self.data = TeamDataset(self.run_dir / "dataset", self.n, self.env.landmark_mask)
         if resume:
             self.data.truncate(self._resume_count)
+            path = self.run_dir / PRIOR_DATA
+            priors = self._open_priors(json.loads(path.read_text()) if path.is_file() else [])
+        self.D = AggregateDataset(priors, self.data)  # what the updates sample from
         from torch.utils.tensorboard import SummaryWriter
 
         self.writer = SummaryWriter(str(self.run_dir))
@@ -105,6 +113,18 @@ class DaggerTrainer:
             )
         self.model.load_state_dict(init.model.state_dict())
         return {"source": str(name_or_path), "sha256": policy_fingerprint(path)}
+
+    def _open_priors(self, recorded: list[dict] | None) -> list[tuple[TeamDataset, int]]:
+        """Open ``prior_data`` read-only; a new run takes each one's current record count, a
+        resumed run the counts it recorded, so D is the same set however the sources grow."""
+        dirs = self.cfg.prior_data_dirs()
+        if recorded is not None and [r["path"] for r in recorded] != [str(Path(d)) for d in dirs]:
+            raise ValueError(f"--resume: prior_data differs from the run's {PRIOR_DATA}")
+        out = []
+        for k, d in enumerate(dirs):
+            ds = TeamDataset(d, self.n, self.env.landmark_mask, readonly=True)
+            out.append((ds, ds.count if recorded is None else int(recorded[k]["records"])))
+        return out
 
     # ---- checkpoints --------------------------------------------------------------------
     def _load(self, path: Path) -> None:
@@ -163,6 +183,11 @@ class DaggerTrainer:
             "code_version": __version__,
             "history": self.history[-1] if self.history else None,
             "env_kwargs": dict(self.env_kwargs),
+            "prior_data": (
+                json.loads((self.run_dir / PRIOR_DATA).read_text())
+                if (self.run_dir / PRIOR_DATA).is_file()
+                else []
+            ),
             "init_policy": (
                 json.loads((self.run_dir / INIT_POLICY).read_text())
                 if (self.run_dir / INIT_POLICY).is_file()
@@ -224,8 +249,8 @@ class DaggerTrainer:
         losses = []
         mobile = torch.from_numpy(np.tile(self.mobile, teams))
         for _ in range(cfg.updates_per_episode):
-            idx = np.sort(rng.integers(0, self.data.count, teams))
-            maps, gso, act = self.data.get(idx)
+            idx = np.sort(rng.integers(0, self.D.count, teams))
+            maps, gso, act = self.D.get(idx)
             x = torch.from_numpy(maps.reshape(-1, 1, *maps.shape[2:]).astype(np.float32))
             edge_index = torch.cat(
                 [gso_to_edge_index(s, b * self.n) for b, s in enumerate(gso)], dim=1
@@ -282,7 +307,7 @@ class DaggerTrainer:
                 stats = self.collect(e, rng)
                 collect_s = time.time() - tc
                 tu = time.time()
-                loss = self.update(rng) if self.data.count else float("nan")
+                loss = self.update(rng) if self.D.count else float("nan")
                 update_s = time.time() - tu
                 self.episode = e
                 row = {k: v for k, v in stats.items() if k != "last_obs"}
@@ -292,6 +317,7 @@ class DaggerTrainer:
                     collect_s=collect_s,
                     update_s=update_s,
                     dataset_size=self.data.count,
+                    prior_records=self.D.prior_count,
                 )
                 w = self.writer
                 w.add_scalar("losses/mse", loss, e)
@@ -328,6 +354,7 @@ class DaggerTrainer:
             "episodes": self.episode,
             "wall_s_this_session": time.time() - t0,
             "dataset_records": self.data.count,
+            "prior_records": self.D.prior_count,
             "dataset_mb": self.data.size_bytes() / 2**20,
             "final_loss": self.history[-1]["loss"] if self.history else None,
             "interrupted": stop.set,
@@ -337,4 +364,5 @@ class DaggerTrainer:
     def close(self) -> None:
         self.writer.close()
         self.data.close()
+        self.D.close()
         self.env.close()

@@ -19,8 +19,14 @@ from bulletform.occupancy import MAP_SIZE
 
 
 class TeamDataset:
-    def __init__(self, root: str | Path, num_robots: int, landmark_mask: np.ndarray):
+    """``readonly=True`` opens an existing data set (another run's) for reading only."""
+
+    def __init__(
+        self, root: str | Path, num_robots: int, landmark_mask: np.ndarray, readonly: bool = False
+    ):
         self.root = Path(root)
+        if readonly and not (self.root / "meta.json").is_file():
+            raise FileNotFoundError(f"{self.root}: no data set here (no meta.json)")
         self.root.mkdir(parents=True, exist_ok=True)
         self.n = num_robots
         self.landmark_mask = np.asarray(landmark_mask, dtype=bool)
@@ -39,11 +45,18 @@ class TeamDataset:
                 raise ValueError(f"{self.root}: data set of another shape ({old}), expected {meta}")
         else:
             meta_path.write_text(json.dumps(meta))
-        self._files = {k: open(self.root / f"{k}.bin", "ab") for k in ("maps", "gso", "actions")}
+        self.readonly = readonly
+        self._files = (
+            {}
+            if readonly
+            else {k: open(self.root / f"{k}.bin", "ab") for k in ("maps", "gso", "actions")}
+        )
         self.count = os.path.getsize(self.root / "maps.bin") // self.map_bytes
         self._mm = None
 
     def append(self, maps: np.ndarray, gso: np.ndarray, actions: np.ndarray) -> None:
+        if self.readonly:
+            raise PermissionError(f"{self.root}: data set opened read-only")
         self._files["maps"].write(np.packbits(maps.astype(bool)).tobytes())
         self._files["gso"].write(np.packbits(gso > 0.5).tobytes())
         self._files["actions"].write(np.asarray(actions, dtype=np.float32).tobytes())
@@ -101,3 +114,43 @@ class TeamDataset:
         for f in self._files.values():
             f.close()
         self._mm = None
+
+
+class AggregateDataset:
+    """D as the union of read-only earlier data sets (each cut at a fixed record count) and the
+    run's own :class:`TeamDataset`, which comes last; ``get`` takes indices into the union."""
+
+    def __init__(self, priors: list[tuple[TeamDataset, int]], own: TeamDataset):
+        for d, n in priors:
+            if n > d.count:
+                raise ValueError(f"{d.root}: has {d.count} records, the run expects {n}")
+        self.priors = priors
+        self.own = own
+        self.offsets = np.cumsum([0] + [n for _, n in priors])
+
+    @property
+    def prior_count(self) -> int:
+        return int(self.offsets[-1])
+
+    @property
+    def count(self) -> int:
+        return self.prior_count + self.own.count
+
+    def get(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Records ``idx`` of the union, in the order given."""
+        idx = np.asarray(idx)
+        part = np.searchsorted(self.offsets, idx, side="right") - 1
+        out = None
+        sources = [d for d, _ in self.priors] + [self.own]
+        for k in np.unique(part):
+            sel = np.flatnonzero(part == k)
+            got = sources[k].get(idx[sel] - self.offsets[k])
+            if out is None:
+                out = [np.empty((len(idx), *g.shape[1:]), g.dtype) for g in got]
+            for o, g in zip(out, got, strict=True):
+                o[sel] = g
+        return tuple(out)
+
+    def close(self) -> None:
+        for d, _ in self.priors:
+            d.close()
