@@ -182,6 +182,12 @@ def test_prior_data_joins_the_updates_and_is_recorded(tmp_path, capsys):
     bad = ["--config", SMOKE, "--set", f"prior_data={tmp_path / 'nowhere'}"]
     assert main(bad + ["--run-dir", str(tmp_path / "bad")]) == 2
     assert "nowhere" in capsys.readouterr().err and not (tmp_path / "bad").exists()
+    other_team = ["--set", "num_robots=4"]  # a 5-robot data set cannot join a 4-robot run
+    assert (
+        main(bad[:3] + [f"prior_data={prior}"] + other_team + ["--run-dir", str(tmp_path / "bad")])
+        == 2
+    )
+    assert "another shape" in capsys.readouterr().err and not (tmp_path / "bad").exists()
     for name, eps in (("straight", [2]), ("split", [1, 2])):
         for k, e in enumerate(eps):
             if k > 0:  # the prior run grows between the sessions; D keeps its first cut
