@@ -22,7 +22,7 @@ from tqdm import tqdm
 from bulletform.evaluation.protocol import policy_fingerprint
 from bulletform.evaluation.rollout import make_env, run_trial
 from bulletform.learning.config import TrainConfig
-from bulletform.learning.dataset import AggregateDataset, TeamDataset
+from bulletform.learning.dataset import AggregateDataset, TeamDataset, describe_priors
 from bulletform.policy.checkpoint import (
     Policy,
     atomic_torch_save,
@@ -83,9 +83,7 @@ class DaggerTrainer:
             init = self._init_weights(config.init_policy) if config.init_policy else None
             priors = self._open_priors(None)
             self.run_dir.mkdir(parents=True, exist_ok=True)
-            (self.run_dir / PRIOR_DATA).write_text(
-                json.dumps([{"path": str(d.root), "records": n} for d, n in priors], indent=2)
-            )
+            (self.run_dir / PRIOR_DATA).write_text(json.dumps(describe_priors(priors), indent=2))
             (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
             if init is not None:
                 (self.run_dir / INIT_POLICY).write_text(json.dumps(init, indent=2))
@@ -183,11 +181,7 @@ class DaggerTrainer:
             "code_version": __version__,
             "history": self.history[-1] if self.history else None,
             "env_kwargs": dict(self.env_kwargs),
-            "prior_data": (
-                json.loads((self.run_dir / PRIOR_DATA).read_text())
-                if (self.run_dir / PRIOR_DATA).is_file()
-                else []
-            ),
+            "prior_data": self.D.describe(),
             "init_policy": (
                 json.loads((self.run_dir / INIT_POLICY).read_text())
                 if (self.run_dir / INIT_POLICY).is_file()

@@ -116,6 +116,11 @@ class TeamDataset:
         self._mm = None
 
 
+def describe_priors(priors: list[tuple[TeamDataset, int]]) -> list[dict]:
+    """``[{"path", "records"}]`` of earlier data sets, as a run's ``prior_data.json`` holds them."""
+    return [{"path": str(d.root), "records": n} for d, n in priors]
+
+
 class AggregateDataset:
     """D as the union of read-only earlier data sets (each cut at a fixed record count) and the
     run's own :class:`TeamDataset`, which comes last; ``get`` takes indices into the union."""
@@ -127,6 +132,9 @@ class AggregateDataset:
         self.priors = priors
         self.own = own
         self.offsets = np.cumsum([0] + [n for _, n in priors])
+
+    def describe(self) -> list[dict]:
+        return describe_priors(self.priors)
 
     @property
     def prior_count(self) -> int:
