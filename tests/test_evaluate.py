@@ -58,17 +58,10 @@ def test_report_and_record_round_trip(tmp_path):
     assert "| 5 | 2 |" in text and (tmp_path / "results.json").exists()
     # each row names the CPU it ran on (here: this machine's, read back independently)
     info = Path("/proc/cpuinfo")
-    names = (
-        [
-            ln.split(":", 1)[1].strip()
-            for ln in info.read_text().splitlines()
-            if ln.startswith("model name")
-        ]
-        if info.exists()
-        else []
-    )
-    cpu = names[0] if names else None
-    if cpu:
+    lines = info.read_text().splitlines() if info.exists() else []
+    names = [ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")]
+    if names:
+        cpu = names[0]
         assert {r["cpu"] for r in rows} == {cpu} and f"{cpu} (4)" in text
     figs = write_figures(rows, tmp_path)
     assert all((tmp_path / f).exists() for f in figs)
