@@ -133,3 +133,35 @@ def test_fast_path_equals_eager_within_1e4(rng):
     for n in (1, 5, 9):
         occ, gso = random_team(rng, n)
         np.testing.assert_allclose(fast.act(occ, gso), model.act_batched(occ, gso), atol=1e-4)
+
+
+def test_ensemble_acts_with_the_mean_of_its_members(tmp_path, rng):
+    from bulletform.policy.checkpoint import read_checkpoint, save_ensemble
+
+    paths = []
+    for seed in (1, 2):
+        torch.manual_seed(seed)
+        paths.append(tmp_path / f"m{seed}.pt")
+        save_policy(paths[-1], FormationPolicy(), {"task": "line", "seed": seed})
+    save_ensemble(tmp_path / "ens.pt", [read_checkpoint(p) for p in paths], {"task": "line"})
+    members = [load_policy(p) for p in paths]
+    for fast in (False, True):
+        ens = load_policy(tmp_path / "ens.pt", fast=fast)
+        assert ens.is_ensemble and len(ens.models) == 2 and ens.task == "line"
+        for n in (1, 5, 9):
+            occ, gso = random_team(rng, n)
+            obs = {"occupancy": occ, "gso": gso}
+            a0, a1 = (m.model.act_batched(occ, gso).astype(np.float64) for m in members)
+            assert np.abs(a0 - a1).max() > 1e-3  # two different networks
+            a = ens.act(obs)
+            assert a.dtype == np.float32 and a.shape == (n, 2)
+            np.testing.assert_allclose(a, (a0 + a1) / 2, atol=1e-4 if fast else 1e-6)
+            np.testing.assert_allclose(ens.act(obs, decentralized=True), (a0 + a1) / 2, atol=1e-5)
+    assert not members[0].is_ensemble
+    with pytest.raises(ValueError, match="at least 2"):
+        save_ensemble(tmp_path / "one.pt", [read_checkpoint(paths[0])])
+    data = torch.load(tmp_path / "ens.pt", weights_only=True)
+    data["members"][1]["config"]["hidden"] = 64
+    torch.save(data, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="member 1: architecture mismatch"):
+        load_policy(tmp_path / "bad.pt")

@@ -15,10 +15,13 @@ def test_shipped_policy_loads_and_acts(name):
     policy = bulletform.load_policy(name)
     assert policy.task == name
     summary = json.loads((WEIGHTS_DIR / f"{name}.train.json").read_text())
-    assert summary["config"]["task"] == name and summary["episodes_done"] >= 1
-    # the environment it was trained in (e.g. the circle policy's beacon landmark)
-    trained_body = summary["config"].get("landmark_body", "robot")
-    assert policy.env_kwargs.get("landmark_body", "robot") == trained_body
+    members = summary.get("members", [summary])  # an ensemble has one summary per network
+    assert len(members) == len(policy.models)
+    for member in members:
+        assert member["config"]["task"] == name and member["episodes_done"] >= 1
+        # the environment it was trained in (e.g. the circle policy's beacon landmark)
+        trained_body = member["config"].get("landmark_body", "robot")
+        assert policy.env_kwargs.get("landmark_body", "robot") == trained_body
     env = make_env(name, None, lidar={"azimuth_resolution_deg": 2.0}, **policy.env_kwargs)
     try:
         obs, _ = env.reset(seed=0)

@@ -213,3 +213,47 @@ def test_prior_data_joins_the_updates_and_is_recorded(tmp_path, capsys):
     run(tmp_path / "alone", 2)
     c = torch.load(tmp_path / "alone" / "checkpoint.pt", weights_only=True)
     assert any(not torch.equal(a["policy"][k], c["policy"][k]) for k in a["policy"])
+
+
+def test_ship_copies_one_run_and_averages_an_ensemble(tmp_path, monkeypatch, rng):
+    import numpy as np
+
+    from bulletform.learning import ship
+    from bulletform.policy.checkpoint import read_checkpoint
+
+    runs = []
+    for seed in (0, 1):
+        runs.append(tmp_path / f"r{seed}")
+        cfg = load_config(SMOKE, ["episodes=1", "threads=1", f"seed={seed}"])
+        t = DaggerTrainer(cfg, runs[-1])
+        try:
+            t.train()
+        finally:
+            t.close()
+    monkeypatch.setattr(ship, "WEIGHTS_DIR", tmp_path / "w")
+    assert ship.main(["--run-dir", str(runs[0]), "--name", "triangulation"]) == 0
+    single = tmp_path / "w" / "triangulation.pt"
+    assert single.read_bytes() == (runs[0] / "policy.pt").read_bytes()
+    first = json.loads((tmp_path / "w" / "triangulation.train.json").read_text())
+    assert first["episodes_done"] == 1 and first["config"]["seed"] == 0
+    kept = tmp_path / "seed0.pt"  # the shipped file, moved aside with its summary
+    kept.write_bytes(single.read_bytes())
+    (tmp_path / "seed0.train.json").write_text(json.dumps(first))
+    argv = ["--member", str(kept), "--run-dir", str(runs[1]), "--name", "triangulation"]
+    assert ship.main(argv) == 0
+    summary = json.loads((tmp_path / "w" / "triangulation.train.json").read_text())
+    assert [m["config"]["seed"] for m in summary["members"]] == [0, 1]
+    ens = load_policy(single)
+    assert ens.is_ensemble and ens.task == "triangulation"
+    assert read_checkpoint(single)["metadata"]["sources"] == [str(kept), str(runs[1])]
+    occ = (rng.random((5, 100, 100)) < 0.02).astype(np.uint8)
+    gso = np.ones((5, 5), dtype=np.float32) - np.eye(5, dtype=np.float32)
+    parts = [load_policy(r / "policy.pt").act({"occupancy": occ, "gso": gso}) for r in runs]
+    np.testing.assert_allclose(
+        ens.act({"occupancy": occ, "gso": gso}), np.mean(parts, 0), atol=1e-6
+    )
+    with pytest.raises(SystemExit, match="not 'line'"):
+        ship.main(["--run-dir", str(runs[0]), "--name", "line"])
+    with pytest.raises(ValueError, match="ensemble of 2 networks"):
+        DaggerTrainer(load_config(SMOKE, [f"init_policy={single}"]), tmp_path / "r2")
+    assert not (tmp_path / "r2").exists()

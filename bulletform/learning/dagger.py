@@ -104,6 +104,11 @@ class DaggerTrainer:
         """Warm start: copy the weights of a policy file or shipped name; returns its provenance."""
         path = resolve(name_or_path)
         init = load_policy(path)
+        if init.is_ensemble:
+            raise ValueError(
+                f"init_policy {name_or_path!r} is an ensemble of {len(init.models)} networks; a warm "
+                "start needs a single network's file (e.g. a run's policy.pt)"
+            )
         if init.model.config != self.model.config:
             raise ValueError(
                 f"init_policy {name_or_path!r}: architecture {init.model.config} differs from "

@@ -3,6 +3,11 @@
 Copies the run's ``policy.pt`` into ``bulletform/policy/weights/<name>.pt`` and writes
 ``<name>.train.json`` beside it: config, episodes, wall time, data-set size, final loss and the
 run's in-training evaluations. Refuses a policy trained for another task.
+
+Several sources make an *ensemble* (the members' actions are averaged): ``--member`` names an
+already shipped policy or a policy file with its ``<stem>.train.json`` beside it, ``--run-dir``
+a training run; members are ordered ``--member`` first, then ``--run-dir``, each in the order
+given. ``<name>.train.json`` then holds ``{"ensemble": ..., "members": [summary, ...]}``.
 """
 
 from __future__ import annotations
@@ -14,19 +19,17 @@ from pathlib import Path
 
 import torch
 
-from bulletform.policy.checkpoint import SHIPPED, WEIGHTS_DIR, read_checkpoint
+from bulletform.policy.checkpoint import (
+    SHIPPED,
+    WEIGHTS_DIR,
+    read_checkpoint,
+    resolve,
+    save_ensemble,
+)
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bulletform.learning.ship", description=__doc__)
-    ap.add_argument("--run-dir", required=True)
-    ap.add_argument("--name", required=True, choices=SHIPPED)
-    args = ap.parse_args(argv)
-    run = Path(args.run_dir)
-    data = read_checkpoint(run / "policy.pt")
-    task = data["metadata"].get("task")
-    if task != args.name:
-        raise SystemExit(f"error: {run}/policy.pt was trained for {task!r}, not {args.name!r}")
+def run_summary(run: Path) -> dict:
+    """The training summary of a run directory (config, episodes, times, loss, evaluations)."""
     ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
     history = json.loads(ckpt["history"])
     summary = (
@@ -34,7 +37,7 @@ def main(argv=None) -> int:
         if (run / "train_summary.json").exists()
         else {}
     )
-    info = {
+    return {
         "run_dir": str(run),
         "config": ckpt["train_config"],
         "episodes_done": ckpt["episode"],
@@ -53,12 +56,82 @@ def main(argv=None) -> int:
             for h in history
         ],
     }
-    WEIGHTS_DIR.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(run / "policy.pt", WEIGHTS_DIR / f"{args.name}.pt")
-    (WEIGHTS_DIR / f"{args.name}.train.json").write_text(json.dumps(info, indent=1))
-    print(
-        f"shipped {run}/policy.pt as {WEIGHTS_DIR / (args.name + '.pt')} ({ckpt['episode']} episodes)"
+
+
+def _members(data: dict) -> list[dict]:
+    """A policy dict's networks as member dicts (an ensemble's members, or the file itself)."""
+    if "members" in data:
+        return list(data["members"])
+    return [{k: data[k] for k in ("config", "state_dict")} | {"metadata": data.get("metadata", {})}]
+
+
+def _sources(args) -> list[tuple[str, dict, list[dict]]]:
+    """``(label, policy dict, [training summary per network])`` for every source, in member order."""
+    out = []
+    for name in args.member:
+        path = resolve(name)
+        summary_path = path.with_name(path.stem + ".train.json")
+        if not summary_path.is_file():
+            raise SystemExit(f"error: --member {name}: no training summary {summary_path}")
+        summary = json.loads(summary_path.read_text())
+        out.append((str(name), read_checkpoint(path), summary.get("members", [summary])))
+    for run in map(Path, args.run_dir):
+        out.append((str(run), read_checkpoint(run / "policy.pt"), [run_summary(run)]))
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m bulletform.learning.ship",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    ap.add_argument("--run-dir", action="append", default=[], help="training run (repeatable)")
+    ap.add_argument(
+        "--member",
+        action="append",
+        default=[],
+        help="shipped name or policy file with its .train.json beside it (repeatable; ensembles)",
+    )
+    ap.add_argument("--name", required=True, choices=SHIPPED)
+    args = ap.parse_args(argv)
+    if not args.run_dir and not args.member:
+        ap.error("give at least one --run-dir or --member")
+    sources = _sources(args)  # read everything before anything is written
+    for label, data, _ in sources:
+        task = data.get("metadata", {}).get("task")
+        if task != args.name:
+            raise SystemExit(f"error: {label} was trained for {task!r}, not {args.name!r}")
+    env_kwargs = {  # the default landmark body is written out, so {} and the default agree
+        json.dumps(
+            {"landmark_body": "robot", **(d.get("metadata", {}).get("env_kwargs") or {})},
+            sort_keys=True,
+        )
+        for _, d, _ in sources
+    }
+    if len(env_kwargs) > 1:
+        raise SystemExit(f"error: the sources were trained in different environments: {env_kwargs}")
+    WEIGHTS_DIR.mkdir(parents=True, exist_ok=True)
+    target = WEIGHTS_DIR / f"{args.name}.pt"
+    summaries = [s for _, _, ss in sources for s in ss]
+    if len(sources) == 1 and args.run_dir:
+        shutil.copyfile(Path(args.run_dir[0]) / "policy.pt", target)
+        info = summaries[0]
+    else:
+        members = [m for _, d, _ in sources for m in _members(d)]
+        if len(members) < 2:
+            raise SystemExit("error: an ensemble needs at least two networks")
+        metadata = {
+            "task": args.name,
+            "env_kwargs": json.loads(env_kwargs.pop()),
+            "ensemble": f"mean of the actions of {len(members)} networks",
+            "sources": [label for label, _, _ in sources],
+        }
+        save_ensemble(target, members, metadata)
+        target.chmod(0o644)  # like the copied single-network files, not mkstemp's 0600
+        info = {"ensemble": metadata["ensemble"], "members": summaries}
+    (WEIGHTS_DIR / f"{args.name}.train.json").write_text(json.dumps(info, indent=1))
+    print(f"shipped {', '.join(label for label, _, _ in sources)} as {target}")
     return 0
 
 

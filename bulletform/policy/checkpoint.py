@@ -2,6 +2,8 @@
 
 A policy file is a dict ``{"format": "bulletform-policy", "version": 1, "config": {...},
 "state_dict": {...}, "metadata": {...}}`` with only tensors, numbers, strings, lists and dicts.
+An *ensemble* file holds ``"members": [{"config", "state_dict", "metadata"}, ...]`` instead of
+``config`` and ``state_dict``: networks trained for the same task, whose actions are averaged.
 """
 
 from __future__ import annotations
@@ -46,6 +48,28 @@ def save_policy(path: str | Path, model: FormationPolicy, metadata: dict | None 
             "config": model.config.to_dict(),
             "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
             "metadata": meta,
+        },
+        path,
+    )
+
+
+def save_ensemble(path: str | Path, members: list[dict], metadata: dict | None = None) -> None:
+    """Write an ensemble file from policy dicts (as :func:`read_checkpoint` returns them)."""
+    if len(members) < 2:
+        raise ValueError(f"an ensemble needs at least 2 members, got {len(members)}")
+    atomic_torch_save(
+        {
+            "format": FORMAT,
+            "version": VERSION,
+            "members": [
+                {
+                    "config": m["config"],
+                    "state_dict": m["state_dict"],
+                    "metadata": json.loads(json.dumps(m.get("metadata", {}))),
+                }
+                for m in members
+            ],
+            "metadata": json.loads(json.dumps(metadata or {})),
         },
         path,
     )
@@ -97,11 +121,33 @@ def model_from_checkpoint(data: dict, source: str = "checkpoint") -> FormationPo
     return model.eval()
 
 
-class Policy:
-    """A loaded policy: ``act(obs, decentralized=False) -> float32 (N, 2)``."""
+def models_from_checkpoint(data: dict, source: str = "checkpoint") -> list[FormationPolicy]:
+    """The network of a policy file, or every member of an ensemble file, in file order."""
+    if "members" not in data:
+        return [model_from_checkpoint(data, source)]
+    members = data["members"]
+    if not isinstance(members, list) or not members:
+        raise ValueError(f"{source}: an ensemble file needs a non-empty list of members")
+    return [model_from_checkpoint(m, f"{source} member {k}") for k, m in enumerate(members)]
 
-    def __init__(self, model: FormationPolicy, metadata: dict | None = None, fast: bool = False):
-        self.model = model.eval()
+
+class Policy:
+    """A loaded policy: ``act(obs, decentralized=False) -> float32 (N, 2)``.
+
+    ``model`` is one :class:`FormationPolicy` or a list of them (an ensemble): each robot then runs
+    every member (each with its own feature exchange) and applies the mean of their actions.
+    """
+
+    def __init__(
+        self,
+        model: FormationPolicy | list[FormationPolicy],
+        metadata: dict | None = None,
+        fast: bool = False,
+    ):
+        self.models = [m.eval() for m in (model if isinstance(model, list) else [model])]
+        if not self.models:
+            raise ValueError("a policy needs at least one network")
+        self.model = self.models[0]  # the network (the first member of an ensemble)
         self.metadata = metadata or {}
         self.task = self.metadata.get("task")
         # environment keywords the policy was trained with (e.g. landmark_body); evaluation uses them
@@ -110,15 +156,21 @@ class Policy:
         if fast:
             from bulletform.policy.fast import FastPolicy
 
-            self._fast = FastPolicy(self.model)
+            self._fast = [FastPolicy(m) for m in self.models]
+
+    @property
+    def is_ensemble(self) -> bool:
+        return len(self.models) > 1
 
     def act(self, obs: dict, decentralized: bool = False) -> np.ndarray:
         occ, gso = obs["occupancy"], obs["gso"]
         if decentralized:
-            return self.model.act_decentralized(occ, gso)
-        if self._fast is not None:
-            return self._fast.act(occ, gso)
-        return self.model.act_batched(occ, gso)
+            acts = [m.act_decentralized(occ, gso) for m in self.models]
+        elif self._fast is not None:
+            acts = [f.act(occ, gso) for f in self._fast]
+        else:
+            acts = [m.act_batched(occ, gso) for m in self.models]
+        return acts[0] if len(acts) == 1 else np.mean(acts, axis=0).astype(np.float32)
 
     __call__ = act
 
@@ -147,4 +199,4 @@ def load_policy(name_or_path: str | Path, fast: bool = False) -> Policy:
     """
     path = resolve(name_or_path)
     data = read_checkpoint(path)
-    return Policy(model_from_checkpoint(data, str(path)), data.get("metadata", {}), fast=fast)
+    return Policy(models_from_checkpoint(data, str(path)), data.get("metadata", {}), fast=fast)
