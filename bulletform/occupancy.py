@@ -40,3 +40,12 @@ def occupancy_maps(
         i, j, inside = cell_indices(points_body, size, resolution)
         maps[np.asarray(robot_index)[inside], i[inside], j[inside]] = 1
     return maps
+
+
+def in_map(points_xy: np.ndarray, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+    """``bool (N, M)``: world point ``m`` (``(M, 2)`` m) lies in the map square of robot ``n``
+    (``positions (N, 2)`` m, ``headings (N,)`` rad), i.e. in one of its 100 x 100 cells. Geometry
+    only: whether its LIDAR would see a body there (occlusion, height) is not checked."""
+    body = world_to_body(points_xy, np.asarray(positions, dtype=float), np.asarray(headings))
+    n, m = body.shape[:2]
+    return cell_indices(body.reshape(-1, 2))[2].reshape(n, m)

@@ -200,3 +200,23 @@ def test_summary_says_around_which_robot_circles_formed(tmp_path):
         "on the landmark in 1 of 1 starts (mean Ē_g/d* 2.00 %) and on a mobile robot in 0;" in text
     )
     assert "nan" not in text
+
+
+def test_landmark_in_view_counts_the_steps_a_landmark_is_in_some_map():
+    from bulletform.evaluation.rollout import run_trial
+
+    res = run_trial("line", "expert", None, seed=51013, duration_s=3.0, record=True)
+    rec = res["record"]
+    lm = rec.landmark_mask
+    seen = np.zeros(2)
+    for pos, head in zip(rec.positions[:-1], rec.headings[:-1], strict=True):  # before each action
+        for j, (lx, ly) in enumerate(pos[lm]):
+            for (x, y), th in zip(pos[~lm], head[~lm], strict=True):
+                bx = np.cos(th) * (lx - x) + np.sin(th) * (ly - y)
+                by = -np.sin(th) * (lx - x) + np.cos(th) * (ly - y)
+                if -5 <= bx < 5 and -5 <= by < 5:
+                    seen[j] += 1
+                    break
+    np.testing.assert_allclose(res["landmark_in_view"], seen / (len(rec.positions) - 1), atol=1e-4)
+    assert 0 < min(res["landmark_in_view"]) < 1  # this start has a landmark out of every map
+    assert "landmark_in_view" not in run_trial("triangulation", "expert", 4, 1, 0.5)

@@ -233,3 +233,23 @@ def test_beacon_does_not_see_itself_and_others_see_its_drum():
     assert np.all(r < 0.4 + 0.1) and np.abs(y).max() > 0.3
     ii, jj = np.nonzero(robot[1])
     assert np.abs((jj - 50 + 0.5) * 0.1).max() < 0.3
+
+
+def test_in_map_by_hand():
+    from bulletform.occupancy import in_map
+
+    pts = np.array([[4.95, 4.95], [5.05, 0.0], [-5.0, -5.0], [6.0, 0.0], [0.0, 6.0]])
+    got = in_map(
+        pts, np.array([[0.0, 0.0], [0.0, 0.0], [10.0, 0.0]]), np.array([0.0, np.pi / 4, 0.0])
+    )
+    # heading 0: the square [-5, 5) x [-5, 5); at 45 deg, (6, 0) is at body (4.24, -4.24) and
+    # (5.05, 0) at (3.57, -3.57), inside, while (4.95, 4.95) is at (7.0, 0), outside; for the
+    # robot at (10, 0), (6, 0) is at body (-4, 0) and (5.05, 0) at (-4.95, 0)
+    np.testing.assert_array_equal(
+        got,
+        [
+            [True, False, True, False, False],
+            [False, True, False, True, True],
+            [False, True, False, True, False],
+        ],
+    )

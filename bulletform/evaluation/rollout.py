@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from bulletform.metrics import summarize
+from bulletform.occupancy import in_map
 from bulletform.recording import EpisodeRecorder
 
 
@@ -41,7 +42,9 @@ def run_trial(
 
     Returns the metrics of :func:`bulletform.metrics.summarize` plus ``seed``, ``num_robots``,
     ``final_error``, ``start_positions`` and ``final_positions`` (``(N, 2)`` m as nested lists, mm
-    precision; mobile robots first, then landmarks) and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
+    precision; mobile robots first, then landmarks), for tasks with landmarks ``landmark_in_view``
+    (per landmark, the fraction of control steps at which it lies in some mobile robot's map
+    square, :func:`~bulletform.occupancy.in_map`) and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
     ``render_every > 0`` also returns ``"frames"``: the env's ``rgb_array`` image every that many steps
     (``uint8 (F, 320, 320, 3)``); rendering only reads the simulation, so the metrics are unchanged.
     """
@@ -57,7 +60,11 @@ def run_trial(
         start = info["positions"].copy()
         rec = EpisodeRecorder(task, env.d_star, env.dt, info["landmark_mask"]) if record else None
         frames = []
+        lm = np.asarray(info["landmark_mask"], dtype=bool)
+        in_view = np.zeros(int(lm.sum()))
         for k in range(steps):
+            pos, head = info["positions"], info["headings"]
+            in_view += in_map(pos[lm], pos[~lm], head[~lm]).any(axis=0)
             if render_every and k % render_every == 0:
                 frames.append(env.render())
             action = info["expert_action"] if expert else controller.act(obs)
@@ -90,6 +97,8 @@ def run_trial(
             start_positions=np.round(start, 3).tolist(),
             final_positions=np.round(info["positions"], 3).tolist(),
         )
+        if lm.any():
+            out["landmark_in_view"] = np.round(in_view / max(steps, 1), 4).tolist()
         if rec is not None:
             out["record"] = rec.finish()
         if render_every:
