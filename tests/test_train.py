@@ -257,3 +257,7 @@ def test_ship_copies_one_run_and_averages_an_ensemble(tmp_path, monkeypatch, rng
     with pytest.raises(ValueError, match="ensemble of 2 networks"):
         DaggerTrainer(load_config(SMOKE, [f"init_policy={single}"]), tmp_path / "r2")
     assert not (tmp_path / "r2").exists()
+    # one --member alone ships that file as it is: here the seed-0 network back again
+    assert ship.main(["--member", str(kept), "--name", "triangulation"]) == 0
+    assert single.read_bytes() == kept.read_bytes()
+    assert json.loads((tmp_path / "w" / "triangulation.train.json").read_text()) == first

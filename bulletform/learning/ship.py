@@ -114,13 +114,16 @@ def main(argv=None) -> int:
     WEIGHTS_DIR.mkdir(parents=True, exist_ok=True)
     target = WEIGHTS_DIR / f"{args.name}.pt"
     summaries = [s for _, _, ss in sources for s in ss]
-    if len(sources) == 1 and args.run_dir:
-        shutil.copyfile(Path(args.run_dir[0]) / "policy.pt", target)
-        info = summaries[0]
+    if len(sources) == 1:  # one file: copied as it is, with its summary
+        source = Path(args.run_dir[0]) / "policy.pt" if args.run_dir else resolve(args.member[0])
+        if source.resolve() != target.resolve():
+            shutil.copyfile(source, target)
+        ensemble = (
+            sources[0][1].get("metadata", {}).get("ensemble")
+        )  # a shipped ensemble's own text
+        info = summaries[0] if len(summaries) == 1 else {"ensemble": ensemble, "members": summaries}
     else:
         members = [m for _, d, _ in sources for m in _members(d)]
-        if len(members) < 2:
-            raise SystemExit("error: an ensemble needs at least two networks")
         metadata = {
             "task": args.name,
             "env_kwargs": json.loads(env_kwargs.pop()),
