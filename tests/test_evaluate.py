@@ -182,6 +182,25 @@ def test_resume_reruns_trials_of_changed_weights(tmp_path):
     assert len((out / "trials.jsonl").read_text().splitlines()) == 3
 
 
+def test_resume_counts_only_trials_whose_latest_row_is_stale(tmp_path, capsys):
+    path = tmp_path / "tri.pt"
+    torch.manual_seed(0)
+    save_policy(path, FormationPolicy(), {"task": "triangulation"})
+    trials = [Trial("table2", "triangulation", str(path), 4, 77, 1.0)]
+    out = tmp_path / "r"
+    first = run_trials(trials, out, workers=1)
+    old = dict(first[0], policy_sha256="0" * 64, final_error=-1.0)  # an earlier row, superseded
+    lines = (out / "trials.jsonl").read_text().splitlines()
+    (out / "trials.jsonl").write_text("\n".join([json.dumps(old)] + lines) + "\n")
+    capsys.readouterr()
+    stats = {}
+    assert run_trials(trials, out, workers=1, resume=True, stats=stats) == first
+    assert stats == {"ran": 0, "reused": 1} and "other weights" not in capsys.readouterr().out
+    (out / "trials.jsonl").write_text("\n".join(lines + [json.dumps(old)]) + "\n")  # now latest
+    run_trials(trials, out, workers=1, resume=True, stats=stats)
+    assert stats == {"ran": 1, "reused": 0} and "1 finished trial(s)" in capsys.readouterr().out
+
+
 def test_summary_says_around_which_robot_circles_formed(tmp_path):
     a = np.arange(6) * np.pi / 3
     hexagon = 2.0 * np.column_stack([np.cos(a), np.sin(a)])

@@ -263,7 +263,7 @@ def run_trials(
     }
     done: dict[str, dict] = {}
     if resume and path.exists():
-        stale = 0
+        stale: set[str] = set()  # keys whose latest row ran with other weights
         for line in path.read_text().splitlines():
             try:
                 row = json.loads(line)
@@ -272,11 +272,14 @@ def run_trials(
                 continue  # a line cut by an interruption
             if _still_valid(row, fingerprints):
                 done[key] = row
+                stale.discard(key)
             else:
-                stale += 1
+                stale.add(key)
                 done.pop(key, None)
         if stale:
-            print(f"resume: {stale} finished trial(s) ran with other weights; running them again")
+            print(
+                f"resume: {len(stale)} finished trial(s) ran with other weights; running them again"
+            )
     elif path.exists():
         path.unlink()
     # longest first (robots x duration, LIDAR on), so no worker idles on one long trial at the end;
