@@ -239,3 +239,19 @@ def test_landmark_in_view_counts_the_steps_a_landmark_is_in_some_map():
     np.testing.assert_allclose(res["landmark_in_view"], seen / (len(rec.positions) - 1), atol=1e-4)
     assert 0 < min(res["landmark_in_view"]) < 1  # this start has a landmark out of every map
     assert "landmark_in_view" not in run_trial("triangulation", "expert", 4, 1, 0.5)
+
+
+def test_summary_counts_starts_that_lost_a_landmark(tmp_path):
+    base = {"group": "shapes", "task": "line", "controller": "line", "num_robots": 7}
+    rows = [
+        {**base, "seed": 1, "group_error": 0.02, "landmark_in_view": [1.0, 0.9]},
+        {**base, "seed": 2, "group_error": 0.04, "landmark_in_view": [0.6, 1.0]},
+        {**base, "seed": 3, "group_error": 1.10, "landmark_in_view": [0.01, 1.0]},
+        {**base, "seed": 4, "group_error": 0.50},  # a row from before the field: left out
+    ]
+    text = write_summary(rows, tmp_path, "test")
+    assert (
+        "Line, learned: a landmark was in no mobile robot's map for more than 50 % of the steps "
+        "in 1 of 3 starts (mean Ē_g/d* 110.00 %), in view longer in 2 (mean Ē_g/d* 3.00 %)"
+    ) in text
+    assert "Line, expert" not in text and "nan" not in text

@@ -78,6 +78,28 @@ def circle_centre_lines(results: list[dict]) -> list[str]:
     return out + ([""] if out else [])
 
 
+def landmark_view_lines(results: list[dict], lost_below: float = 0.5) -> list[str]:
+    """Per shape task and controller: in how many starts some landmark was in view (in some
+    mobile robot's map square) for less than ``lost_below`` of the steps, and the mean Ē_g/d* of
+    those starts and of the others. Rows from before ``landmark_in_view`` existed are left out."""
+    out = []
+    for task in ("line", "circle"):
+        for expert in (False, True):
+            rows = [r for r in _rows(results, "shapes", expert, task) if "landmark_in_view" in r]
+            if not rows:
+                continue
+            lost = np.array([min(r["landmark_in_view"]) < lost_below for r in rows])
+            err = 100 * np.array([r["group_error"] for r in rows])
+            mean = lambda e: f" (mean Ē_g/d* {e.mean():.2f} %)" if len(e) else ""  # noqa: E731
+            out.append(
+                f"{task.capitalize()}, {'expert' if expert else 'learned'}: a landmark was in no "
+                f"mobile robot's map for more than {100 * (1 - lost_below):.0f} % of the steps in "
+                f"{lost.sum()} of {len(rows)} starts{mean(err[lost])}, in view longer in "
+                f"{(~lost).sum()}{mean(err[~lost])} (`landmark_in_view`)."
+            )
+    return out + ([""] if out else [])
+
+
 def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     lines = [
         f"# bulletform evaluation — {header}",
@@ -183,6 +205,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
             )
         lines.append("")
         lines += circle_centre_lines(results)
+        lines += landmark_view_lines(results)
     text = "\n".join(lines)
     (out_dir / "summary.md").write_text(text)
     (out_dir / "results.json").write_text(json.dumps(results, indent=1))
