@@ -251,7 +251,7 @@ def test_summary_counts_starts_that_lost_a_landmark(tmp_path):
     ]
     text = write_summary(rows, tmp_path, "test")
     assert (
-        "Line, learned: a landmark was in no mobile robot's map for more than 50 % of the steps "
-        "in 1 of 3 starts (mean Ē_g/d* 110.00 %), in view longer in 2 (mean Ē_g/d* 3.00 %)"
+        "Line, learned: a landmark was outside every mobile robot's map for more than 50 % of the "
+        "steps in 1 of 3 starts (mean Ē_g/d* 110.00 %); the other 2 (mean Ē_g/d* 3.00 %)"
     ) in text
     assert "Line, expert" not in text and "nan" not in text

@@ -92,10 +92,10 @@ def landmark_view_lines(results: list[dict], lost_below: float = 0.5) -> list[st
             err = 100 * np.array([r["group_error"] for r in rows])
             mean = lambda e: f" (mean Ē_g/d* {e.mean():.2f} %)" if len(e) else ""  # noqa: E731
             out.append(
-                f"{task.capitalize()}, {'expert' if expert else 'learned'}: a landmark was in no "
-                f"mobile robot's map for more than {100 * (1 - lost_below):.0f} % of the steps in "
-                f"{lost.sum()} of {len(rows)} starts{mean(err[lost])}, in view longer in "
-                f"{(~lost).sum()}{mean(err[~lost])} (`landmark_in_view`)."
+                f"{task.capitalize()}, {'expert' if expert else 'learned'}: a landmark was outside "
+                f"every mobile robot's map for more than {100 * (1 - lost_below):.0f} % of the steps "
+                f"in {lost.sum()} of {len(rows)} starts{mean(err[lost])}; the other "
+                f"{(~lost).sum()}{mean(err[~lost])}; per-trial field `landmark_in_view`."
             )
     return out + ([""] if out else [])
 
