@@ -261,3 +261,45 @@ def test_ship_copies_one_run_and_averages_an_ensemble(tmp_path, monkeypatch, rng
     assert ship.main(["--member", str(kept), "--name", "triangulation"]) == 0
     assert single.read_bytes() == kept.read_bytes()
     assert json.loads((tmp_path / "w" / "triangulation.train.json").read_text()) == first
+
+
+def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(tmp_path):
+    import numpy as np
+
+    from bulletform.evaluation.rollout import make_env
+    from bulletform.learning.dagger import _episode_seed
+
+    # seed 5's first training start has the left landmark out of every map for part of 3 s
+    sets = ["episodes=1", "threads=1", "task=line", "seed=5", "max_episode_s=3.0"]
+    sets += ["updates_per_episode=1", "eval_trials=0"]
+    counts = {}
+    for skip in (False, True):
+        t = DaggerTrainer(
+            load_config(SMOKE, sets + [f"skip_unobservable={skip}"]), tmp_path / str(skip)
+        )
+        try:
+            t.train()
+            counts[skip] = (t.data.count, t.history[-1]["skipped"])
+        finally:
+            t.close()
+    # independent count: the expert drives episode 1 (beta = 1); a landmark is in view when its
+    # body-frame offset from some mobile robot lies in [-5, 5) m on both axes
+    env = make_env("line", observe=False)
+    _, info = env.reset(seed=_episode_seed(5, 1))
+    in_view = 0
+    for _ in range(60):
+        pos, head, lm = info["positions"], info["headings"], info["landmark_mask"]
+        every = True
+        for lx, ly in pos[lm]:
+            seen = False
+            for (x, y), th in zip(pos[~lm], head[~lm], strict=True):
+                bx = np.cos(th) * (lx - x) + np.sin(th) * (ly - y)
+                by = -np.sin(th) * (lx - x) + np.cos(th) * (ly - y)
+                seen |= bool(-5 <= bx < 5 and -5 <= by < 5)
+            every &= seen
+        in_view += every
+        _, _, _, _, info = env.step(info["expert_action"])
+    env.close()
+    assert 0 < in_view < 60
+    assert counts[False] == (60, 0)
+    assert counts[True] == (in_view, 60 - in_view)

@@ -58,6 +58,9 @@ class TrainConfig:
     """start a new run from these weights (a policy file or shipped name) instead of random ones"""
     prior_data: str = ""
     """comma-separated data-set folders of earlier runs (same task and team) aggregated read-only into D"""
+    skip_unobservable: bool = False
+    """keep a snapshot only if every landmark lies in some mobile robot's map (its expert label
+    depends on a landmark no map shows otherwise); default False = the paper, keep all"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):

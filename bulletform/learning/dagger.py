@@ -23,6 +23,7 @@ from bulletform.evaluation.protocol import policy_fingerprint
 from bulletform.evaluation.rollout import make_env, run_trial
 from bulletform.learning.config import TrainConfig
 from bulletform.learning.dataset import AggregateDataset, TeamDataset, describe_priors
+from bulletform.occupancy import in_map
 from bulletform.policy.checkpoint import (
     Policy,
     atomic_torch_save,
@@ -37,6 +38,15 @@ POLICY = "policy.pt"
 INIT_POLICY = "init_policy.json"  # provenance of the warm-start weights (TrainConfig.init_policy)
 PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their record counts
 TRAIN_FORMAT = "bulletform-train"
+
+
+def landmarks_in_view(info: dict) -> bool:
+    """True when every landmark lies in the map square of some mobile robot (or there are none)."""
+    lm = np.asarray(info["landmark_mask"], dtype=bool)
+    if not lm.any():
+        return True
+    pos, head = info["positions"], info["headings"]
+    return bool(in_map(pos[lm], pos[~lm], head[~lm]).any(axis=0).all())
 
 
 def _episode_seed(seed: int, episode: int) -> int:
@@ -213,11 +223,15 @@ class DaggerTrainer:
         wsum = 0.0
         start_count = self.data.count
         learner_share = []
+        skipped = 0
         t = 0.0
         for k in range(steps):
             expert = info["expert_action"]
             if k % stride == 0:
-                self.data.append(obs["occupancy"], obs["gso"], expert)
+                if cfg.skip_unobservable and not landmarks_in_view(info):
+                    skipped += 1
+                else:
+                    self.data.append(obs["occupancy"], obs["gso"], expert)
             follow_expert = rng.random(self.n) < beta
             if not follow_expert.all():
                 action = np.where(follow_expert[:, None], expert, self._learner_actions(obs))
@@ -237,6 +251,7 @@ class DaggerTrainer:
             "length_s": t,
             "formation_error": wsum / len(window),
             "samples": self.data.count - start_count,
+            "skipped": skipped,
             "learner_share": float(np.mean(learner_share)),
             "last_obs": obs,
         }
