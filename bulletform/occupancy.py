@@ -49,3 +49,11 @@ def in_map(points_xy: np.ndarray, positions: np.ndarray, headings: np.ndarray) -
     body = world_to_body(points_xy, np.asarray(positions, dtype=float), np.asarray(headings))
     n, m = body.shape[:2]
     return cell_indices(body.reshape(-1, 2))[2].reshape(n, m)
+
+
+def landmarks_in_view(positions: np.ndarray, headings: np.ndarray, landmark_mask) -> np.ndarray:
+    """``bool (L,)``: each landmark (rows of ``positions`` where ``landmark_mask``) lies in the map
+    square of at least one mobile robot (:func:`in_map`)."""
+    lm = np.asarray(landmark_mask, dtype=bool)
+    pos = np.asarray(positions, dtype=float)
+    return in_map(pos[lm], pos[~lm], np.asarray(headings)[~lm]).any(axis=0)

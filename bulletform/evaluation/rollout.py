@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from bulletform.metrics import summarize
-from bulletform.occupancy import in_map
+from bulletform.occupancy import landmarks_in_view
 from bulletform.recording import EpisodeRecorder
 
 
@@ -44,7 +44,7 @@ def run_trial(
     ``final_error``, ``start_positions`` and ``final_positions`` (``(N, 2)`` m as nested lists, mm
     precision; mobile robots first, then landmarks), for tasks with landmarks ``landmark_in_view``
     (per landmark, the fraction of control steps at which it lies in some mobile robot's map
-    square, :func:`~bulletform.occupancy.in_map`) and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
+    square, :func:`~bulletform.occupancy.landmarks_in_view`) and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
     ``render_every > 0`` also returns ``"frames"``: the env's ``rgb_array`` image every that many steps
     (``uint8 (F, 320, 320, 3)``); rendering only reads the simulation, so the metrics are unchanged.
     """
@@ -63,8 +63,7 @@ def run_trial(
         lm = np.asarray(info["landmark_mask"], dtype=bool)
         in_view = np.zeros(int(lm.sum()))
         for k in range(steps):
-            pos, head = info["positions"], info["headings"]
-            in_view += in_map(pos[lm], pos[~lm], head[~lm]).any(axis=0)
+            in_view += landmarks_in_view(info["positions"], info["headings"], lm)
             if render_every and k % render_every == 0:
                 frames.append(env.render())
             action = info["expert_action"] if expert else controller.act(obs)

@@ -23,7 +23,7 @@ from bulletform.evaluation.protocol import policy_fingerprint
 from bulletform.evaluation.rollout import make_env, run_trial
 from bulletform.learning.config import TrainConfig
 from bulletform.learning.dataset import AggregateDataset, TeamDataset, describe_priors
-from bulletform.occupancy import in_map
+from bulletform.occupancy import landmarks_in_view
 from bulletform.policy.checkpoint import (
     Policy,
     atomic_torch_save,
@@ -38,15 +38,6 @@ POLICY = "policy.pt"
 INIT_POLICY = "init_policy.json"  # provenance of the warm-start weights (TrainConfig.init_policy)
 PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their record counts
 TRAIN_FORMAT = "bulletform-train"
-
-
-def landmarks_in_view(info: dict) -> bool:
-    """True when every landmark lies in the map square of some mobile robot (or there are none)."""
-    lm = np.asarray(info["landmark_mask"], dtype=bool)
-    if not lm.any():
-        return True
-    pos, head = info["positions"], info["headings"]
-    return bool(in_map(pos[lm], pos[~lm], head[~lm]).any(axis=0).all())
 
 
 def _episode_seed(seed: int, episode: int) -> int:
@@ -228,7 +219,9 @@ class DaggerTrainer:
         for k in range(steps):
             expert = info["expert_action"]
             if k % stride == 0:
-                if cfg.skip_unobservable and not landmarks_in_view(info):
+                if cfg.skip_unobservable and not all(
+                    landmarks_in_view(info["positions"], info["headings"], ~self.mobile)
+                ):
                     skipped += 1
                 else:
                     self.data.append(obs["occupancy"], obs["gso"], expert)
