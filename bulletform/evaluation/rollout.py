@@ -63,7 +63,8 @@ def run_trial(
         lm = np.asarray(info["landmark_mask"], dtype=bool)
         in_view = np.zeros(int(lm.sum()))
         for k in range(steps):
-            in_view += landmarks_in_view(info["positions"], info["headings"], lm)
+            if lm.any():
+                in_view += landmarks_in_view(info["positions"], info["headings"], lm)
             if render_every and k % render_every == 0:
                 frames.append(env.render())
             action = info["expert_action"] if expert else controller.act(obs)

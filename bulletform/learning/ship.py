@@ -58,13 +58,6 @@ def run_summary(run: Path) -> dict:
     }
 
 
-def _members(data: dict) -> list[dict]:
-    """A policy dict's networks as member dicts (an ensemble's members, or the file itself)."""
-    if "members" in data:
-        return list(data["members"])
-    return [{k: data[k] for k in ("config", "state_dict")} | {"metadata": data.get("metadata", {})}]
-
-
 def _sources(args) -> list[tuple[str, dict, list[dict]]]:
     """``(label, policy dict, [training summary per network])`` for every source, in member order."""
     out = []
@@ -118,12 +111,10 @@ def main(argv=None) -> int:
         source = Path(args.run_dir[0]) / "policy.pt" if args.run_dir else resolve(args.member[0])
         if source.resolve() != target.resolve():
             shutil.copyfile(source, target)
-        ensemble = (
-            sources[0][1].get("metadata", {}).get("ensemble")
-        )  # a shipped ensemble's own text
+        ensemble = sources[0][1].get("metadata", {}).get("ensemble")  # a shipped ensemble's text
         info = summaries[0] if len(summaries) == 1 else {"ensemble": ensemble, "members": summaries}
     else:
-        members = [m for _, d, _ in sources for m in _members(d)]
+        members = [m for _, d, _ in sources for m in d.get("members", [d])]  # networks, in order
         metadata = {
             "task": args.name,
             "env_kwargs": json.loads(env_kwargs.pop()),
@@ -131,7 +122,6 @@ def main(argv=None) -> int:
             "sources": [label for label, _, _ in sources],
         }
         save_ensemble(target, members, metadata)
-        target.chmod(0o644)  # like the copied single-network files, not mkstemp's 0600
         info = {"ensemble": metadata["ensemble"], "members": summaries}
     (WEIGHTS_DIR / f"{args.name}.train.json").write_text(json.dumps(info, indent=1))
     print(f"shipped {', '.join(label for label, _, _ in sources)} as {target}")

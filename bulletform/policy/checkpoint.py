@@ -31,6 +31,7 @@ def atomic_torch_save(obj, path: str | Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
     os.close(fd)
+    os.chmod(tmp, 0o644)  # an ordinary file once renamed, not mkstemp's owner-only 0600
     try:
         torch.save(obj, tmp)
         os.replace(tmp, path)
