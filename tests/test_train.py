@@ -303,3 +303,67 @@ def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(
     assert 0 < in_view < 60
     assert counts[False] == (60, 0)
     assert counts[True] == (in_view, 60 - in_view)
+
+
+def _hidden_by_hand(info) -> bool:
+    """Some landmark's body-frame offset from every mobile robot lies outside [-5, 5) m."""
+    import numpy as np
+
+    pos, head, lm = info["positions"], info["headings"], info["landmark_mask"]
+    for lx, ly in pos[lm]:
+        seen = False
+        for (x, y), th in zip(pos[~lm], head[~lm], strict=True):
+            bx = np.cos(th) * (lx - x) + np.sin(th) * (ly - y)
+            by = -np.sin(th) * (lx - x) + np.cos(th) * (ly - y)
+            seen |= bool(-5 <= bx < 5 and -5 <= by < 5)
+        if not seen:
+            return True
+    return False
+
+
+def test_hidden_start_share_redraws_starts_until_a_landmark_is_out_of_every_map(tmp_path):
+    from bulletform.evaluation.rollout import make_env
+    from bulletform.learning.dagger import _episode_seed
+
+    sets = ["threads=1", "task=line", "seed=3", "eval_trials=0"]
+    plain = DaggerTrainer(load_config(SMOKE, sets), tmp_path / "plain")
+    every = DaggerTrainer(load_config(SMOKE, sets + ["hidden_start_share=1"]), tmp_path / "all")
+    half = DaggerTrainer(load_config(SMOKE, sets + ["hidden_start_share=0.5"]), tmp_path / "half")
+    env = make_env("line", observe=False)
+    try:
+        redrawn = 0
+        for e in range(1, 13):
+            _, ref = env.reset(seed=_episode_seed(3, e))
+            _, p = plain.start(e)
+            assert (p["positions"] == ref["positions"]).all()  # share 0: the paper's start
+            _, a = every.start(e)
+            assert _hidden_by_hand(a)
+            _, h = half.start(e)
+            assert _hidden_by_hand(h) or (h["positions"] == ref["positions"]).all()
+            redrawn += not (h["positions"] == ref["positions"]).all()
+            # the same episode gets the same start again (resume)
+            assert (every.start(e)[1]["positions"] == a["positions"]).all()
+        assert sum(_hidden_by_hand(plain.start(e)[1]) for e in range(1, 13)) < 12
+        assert 0 < redrawn < 12
+    finally:
+        for t in (plain, every, half):
+            t.close()
+        env.close()
+
+
+@pytest.mark.parametrize("bad", ["hidden_start_share=1.5", "hidden_start_share=-0.1"])
+def test_hidden_start_share_out_of_range_is_refused(bad):
+    with pytest.raises(ValueError, match="hidden_start_share"):
+        load_config(SMOKE, ["task=line", bad])
+
+
+def test_hidden_start_share_needs_a_landmark_task():
+    with pytest.raises(ValueError, match="hidden_start_share"):
+        load_config(SMOKE, ["hidden_start_share=0.5"])
+
+
+@pytest.mark.parametrize(
+    "path", sorted(str(p) for p in __import__("pathlib").Path("train").glob("*.toml"))
+)
+def test_every_committed_train_config_loads(path):
+    load_config(path)  # raises on an unknown key, a wrong type or an impossible value

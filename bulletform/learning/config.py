@@ -61,6 +61,9 @@ class TrainConfig:
     skip_unobservable: bool = False
     """keep a snapshot only if every landmark lies in some mobile robot's map (its expert label
     depends on a landmark no map shows otherwise); default False = the paper, keep all"""
+    hidden_start_share: float = 0.0
+    """share of episodes (line, circle) whose random start is redrawn until some landmark lies in
+    no mobile robot's map at t = 0 (about 36 % of the line's random starts are so); 0 = the paper"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -84,6 +87,8 @@ class TrainConfig:
             "image_every": self.image_every >= 0,
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),
+            "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
+            and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -40,6 +40,9 @@ PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their rec
 TRAIN_FORMAT = "bulletform-train"
 
 
+HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark start
+
+
 def _episode_seed(seed: int, episode: int) -> int:
     return (seed * 1_000_003 + episode) % (2**31)
 
@@ -204,10 +207,31 @@ class DaggerTrainer:
             )
         return out.float().numpy()
 
+    def start(self, episode: int) -> tuple[dict, dict]:
+        """Reset the environment for ``episode``: the random start of its seed, or, for a share
+        ``hidden_start_share`` of the episodes (a coin of its own per episode, so resume sees the
+        same starts), the first of the seeds after it whose start hides some landmark from every
+        mobile robot's map."""
+        cfg = self.cfg
+        seed = _episode_seed(cfg.seed, episode)
+        obs, info = self.env.reset(seed=seed)
+        if cfg.hidden_start_share <= 0 or not (
+            np.random.default_rng([cfg.seed, episode, 1]).random() < cfg.hidden_start_share
+        ):
+            return obs, info
+        for k in range(HIDDEN_START_TRIES):
+            if k:
+                obs, info = self.env.reset(seed=(seed + k * 7_919_111) % (2**31))
+            if not all(landmarks_in_view(info["positions"], info["headings"], ~self.mobile)):
+                return obs, info
+        raise RuntimeError(
+            f"hidden_start_share: no start with a hidden landmark in {HIDDEN_START_TRIES} draws"
+        )
+
     def collect(self, episode: int, rng: np.random.Generator) -> dict:
         cfg = self.cfg
         beta = cfg.beta(episode)
-        obs, info = self.env.reset(seed=_episode_seed(cfg.seed, episode))
+        obs, info = self.start(episode)
         steps = int(round(cfg.max_episode_s / self.env.dt))
         stride = max(1, int(round(cfg.sample_every_s / self.env.dt)))
         window = deque()
