@@ -228,16 +228,19 @@ def test_landmark_in_view_counts_the_steps_a_landmark_is_in_some_map():
     rec = res["record"]
     lm = rec.landmark_mask
     seen = np.zeros(2)
+    at_start = None
     for pos, head in zip(rec.positions[:-1], rec.headings[:-1], strict=True):  # before each action
+        now = np.zeros(2, dtype=bool)
         for j, (lx, ly) in enumerate(pos[lm]):
             for (x, y), th in zip(pos[~lm], head[~lm], strict=True):
                 bx = np.cos(th) * (lx - x) + np.sin(th) * (ly - y)
                 by = -np.sin(th) * (lx - x) + np.cos(th) * (ly - y)
-                if -5 <= bx < 5 and -5 <= by < 5:
-                    seen[j] += 1
-                    break
+                now[j] |= bool(-5 <= bx < 5 and -5 <= by < 5)
+        seen += now
+        at_start = now if at_start is None else at_start
     np.testing.assert_allclose(res["landmark_in_view"], seen / (len(rec.positions) - 1), atol=1e-4)
     assert 0 < min(res["landmark_in_view"]) < 1  # this start has a landmark out of every map
+    assert res["landmark_in_view_at_start"] == at_start.tolist() == [False, True]
     assert "landmark_in_view" not in run_trial("triangulation", "expert", 4, 1, 0.5)
 
 
@@ -255,3 +258,17 @@ def test_summary_counts_starts_that_lost_a_landmark(tmp_path):
         "steps in 1 of 3 starts (mean Ē_g/d* 110.00 %); the other 2 (mean Ē_g/d* 3.00 %)"
     ) in text
     assert "Line, expert" not in text and "nan" not in text
+    assert "at t = 0" not in text  # no row has landmark_in_view_at_start
+    ok = {"success_10": True}
+    rows = [
+        {**rows[0], **ok, "landmark_in_view_at_start": [True, True]},
+        {**rows[1], **ok, "landmark_in_view_at_start": [True, False]},
+        {**rows[2], "success_10": False, "landmark_in_view_at_start": [False, True]},
+        rows[3],
+    ]
+    text = write_summary(rows, tmp_path, "test")
+    assert (
+        "Line, learned: some landmark was in no mobile robot's map at t = 0 in 2 of 3 starts "
+        "(mean Ē_g/d* 57.00 %, success 10 % 1 / 2); in every landmark's view at t = 0: 1 of 3 "
+        "starts (mean Ē_g/d* 2.00 %, success 10 % 1 / 1)"
+    ) in text

@@ -97,6 +97,24 @@ def landmark_view_lines(results: list[dict], lost_below: float = 0.5) -> list[st
                 f"in {lost.sum()} of {len(rows)} starts{mean(err[lost])}; the other "
                 f"{(~lost).sum()}{mean(err[~lost])}; per-trial field `landmark_in_view`."
             )
+            rows = [r for r in rows if "landmark_in_view_at_start" in r]
+            if rows:
+                hidden = np.array([not all(r["landmark_in_view_at_start"]) for r in rows])
+                err = 100 * np.array([r["group_error"] for r in rows])
+                ok = np.array([bool(r["success_10"]) for r in rows])
+                part = lambda m: (  # noqa: E731
+                    f"{m.sum()} of {len(rows)} starts"
+                    + (
+                        f" (mean Ē_g/d* {err[m].mean():.2f} %, success 10 % {ok[m].sum()} / {m.sum()})"
+                        if m.any()
+                        else ""
+                    )
+                )
+                out.append(
+                    f"{task.capitalize()}, {'expert' if expert else 'learned'}: some landmark was in "
+                    f"no mobile robot's map at t = 0 in {part(hidden)}; in every landmark's view "
+                    f"at t = 0: {part(~hidden)}; per-trial field `landmark_in_view_at_start`."
+                )
     return out + ([""] if out else [])
 
 

@@ -44,7 +44,8 @@ def run_trial(
     ``final_error``, ``start_positions`` and ``final_positions`` (``(N, 2)`` m as nested lists, mm
     precision; mobile robots first, then landmarks), for tasks with landmarks ``landmark_in_view``
     (per landmark, the fraction of control steps at which it lies in some mobile robot's map
-    square, :func:`~bulletform.occupancy.landmarks_in_view`) and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
+    square, :func:`~bulletform.occupancy.landmarks_in_view`) and ``landmark_in_view_at_start``
+    (per landmark, whether it does so at t = 0) and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
     ``render_every > 0`` also returns ``"frames"``: the env's ``rgb_array`` image every that many steps
     (``uint8 (F, 320, 320, 3)``); rendering only reads the simulation, so the metrics are unchanged.
     """
@@ -62,9 +63,13 @@ def run_trial(
         frames = []
         lm = np.asarray(info["landmark_mask"], dtype=bool)
         in_view = np.zeros(int(lm.sum()))
+        in_view_at_start = None
         for k in range(steps):
             if lm.any():
-                in_view += landmarks_in_view(info["positions"], info["headings"], lm)
+                now = landmarks_in_view(info["positions"], info["headings"], lm)
+                in_view += now
+                if k == 0:
+                    in_view_at_start = now
             if render_every and k % render_every == 0:
                 frames.append(env.render())
             action = info["expert_action"] if expert else controller.act(obs)
@@ -99,6 +104,8 @@ def run_trial(
         )
         if lm.any():
             out["landmark_in_view"] = np.round(in_view / max(steps, 1), 4).tolist()
+            if in_view_at_start is not None:
+                out["landmark_in_view_at_start"] = [bool(v) for v in in_view_at_start]
         if rec is not None:
             out["record"] = rec.finish()
         if render_every:
