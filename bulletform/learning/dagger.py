@@ -210,8 +210,8 @@ class DaggerTrainer:
     def start(self, episode: int) -> tuple[dict, dict]:
         """Reset the environment for ``episode``: the random start of its seed, or, for a share
         ``hidden_start_share`` of the episodes (a coin of its own per episode, so resume sees the
-        same starts), the first of the seeds after it whose start hides some landmark from every
-        mobile robot's map."""
+        same starts), the first start in a fixed sequence of seeds derived from the episode's that
+        hides some landmark from every mobile robot's map."""
         cfg = self.cfg
         seed = _episode_seed(cfg.seed, episode)
         obs, info = self.env.reset(seed=seed)
