@@ -263,8 +263,23 @@ def test_ship_copies_one_run_and_averages_an_ensemble(tmp_path, monkeypatch, rng
     assert json.loads((tmp_path / "w" / "triangulation.train.json").read_text()) == first
 
 
-def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(tmp_path):
+def _hidden_by_hand(info) -> bool:
+    """Some landmark's body-frame offset from every mobile robot lies outside [-5, 5) m."""
     import numpy as np
+
+    pos, head, lm = info["positions"], info["headings"], info["landmark_mask"]
+    for lx, ly in pos[lm]:
+        seen = False
+        for (x, y), th in zip(pos[~lm], head[~lm], strict=True):
+            bx = np.cos(th) * (lx - x) + np.sin(th) * (ly - y)
+            by = -np.sin(th) * (lx - x) + np.cos(th) * (ly - y)
+            seen |= bool(-5 <= bx < 5 and -5 <= by < 5)
+        if not seen:
+            return True
+    return False
+
+
+def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(tmp_path):
 
     from bulletform.evaluation.rollout import make_env
     from bulletform.learning.dagger import _episode_seed
@@ -288,37 +303,12 @@ def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(
     _, info = env.reset(seed=_episode_seed(5, 1))
     in_view = 0
     for _ in range(60):
-        pos, head, lm = info["positions"], info["headings"], info["landmark_mask"]
-        every = True
-        for lx, ly in pos[lm]:
-            seen = False
-            for (x, y), th in zip(pos[~lm], head[~lm], strict=True):
-                bx = np.cos(th) * (lx - x) + np.sin(th) * (ly - y)
-                by = -np.sin(th) * (lx - x) + np.cos(th) * (ly - y)
-                seen |= bool(-5 <= bx < 5 and -5 <= by < 5)
-            every &= seen
-        in_view += every
+        in_view += not _hidden_by_hand(info)
         _, _, _, _, info = env.step(info["expert_action"])
     env.close()
     assert 0 < in_view < 60
     assert counts[False] == (60, 0)
     assert counts[True] == (in_view, 60 - in_view)
-
-
-def _hidden_by_hand(info) -> bool:
-    """Some landmark's body-frame offset from every mobile robot lies outside [-5, 5) m."""
-    import numpy as np
-
-    pos, head, lm = info["positions"], info["headings"], info["landmark_mask"]
-    for lx, ly in pos[lm]:
-        seen = False
-        for (x, y), th in zip(pos[~lm], head[~lm], strict=True):
-            bx = np.cos(th) * (lx - x) + np.sin(th) * (ly - y)
-            by = -np.sin(th) * (lx - x) + np.cos(th) * (ly - y)
-            seen |= bool(-5 <= bx < 5 and -5 <= by < 5)
-        if not seen:
-            return True
-    return False
 
 
 def test_hidden_start_share_redraws_starts_until_a_landmark_is_out_of_every_map(tmp_path):

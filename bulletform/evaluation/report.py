@@ -78,6 +78,17 @@ def circle_centre_lines(results: list[dict]) -> list[str]:
     return out + ([""] if out else [])
 
 
+def _share(rows: list[dict], mask: np.ndarray) -> str:
+    """``k of n starts (mean Ē_g/d* x %, success 10 % s / k)`` for the rows where ``mask``."""
+    picked = [r for r, m in zip(rows, mask, strict=True) if m]
+    text = f"{len(picked)} of {len(rows)} starts"
+    if picked:
+        err = 100 * np.mean([r["group_error"] for r in picked])
+        ok = sum(bool(r["success_10"]) for r in picked)
+        text += f" (mean Ē_g/d* {err:.2f} %, success 10 % {ok} / {len(picked)})"
+    return text
+
+
 def landmark_view_lines(results: list[dict], lost_below: float = 0.5) -> list[str]:
     """Per shape task and controller: in how many starts some landmark was in view (in some
     mobile robot's map square) for less than ``lost_below`` of the steps, and the mean Ē_g/d* of
@@ -100,20 +111,11 @@ def landmark_view_lines(results: list[dict], lost_below: float = 0.5) -> list[st
             rows = [r for r in rows if "landmark_in_view_at_start" in r]
             if rows:
                 hidden = np.array([not all(r["landmark_in_view_at_start"]) for r in rows])
-                err = 100 * np.array([r["group_error"] for r in rows])
-                ok = np.array([bool(r["success_10"]) for r in rows])
-                part = lambda m: (  # noqa: E731
-                    f"{m.sum()} of {len(rows)} starts"
-                    + (
-                        f" (mean Ē_g/d* {err[m].mean():.2f} %, success 10 % {ok[m].sum()} / {m.sum()})"
-                        if m.any()
-                        else ""
-                    )
-                )
                 out.append(
                     f"{task.capitalize()}, {'expert' if expert else 'learned'}: some landmark was in "
-                    f"no mobile robot's map at t = 0 in {part(hidden)}; in every landmark's view "
-                    f"at t = 0: {part(~hidden)}; per-trial field `landmark_in_view_at_start`."
+                    f"no mobile robot's map at t = 0 in {_share(rows, hidden)}; in every landmark's "
+                    f"view at t = 0: {_share(rows, ~hidden)}; per-trial field "
+                    "`landmark_in_view_at_start`."
                 )
     return out + ([""] if out else [])
 
