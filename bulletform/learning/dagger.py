@@ -207,6 +207,10 @@ class DaggerTrainer:
             )
         return out.float().numpy()
 
+    def _landmark_hidden(self, info: dict) -> bool:
+        """Some landmark lies in no mobile robot's map square now (its expert label is unobservable)."""
+        return not all(landmarks_in_view(info["positions"], info["headings"], ~self.mobile))
+
     def start(self, episode: int) -> tuple[dict, dict]:
         """Reset the environment for ``episode``: the random start of its seed, or, for a share
         ``hidden_start_share`` of the episodes (a coin of its own per episode, so resume sees the
@@ -222,7 +226,7 @@ class DaggerTrainer:
         for k in range(HIDDEN_START_TRIES):
             if k:
                 obs, info = self.env.reset(seed=(seed + k * 7_919_111) % (2**31))
-            if not all(landmarks_in_view(info["positions"], info["headings"], ~self.mobile)):
+            if self._landmark_hidden(info):
                 return obs, info
         raise RuntimeError(
             f"hidden_start_share: no start with a hidden landmark in {HIDDEN_START_TRIES} draws"
@@ -243,9 +247,7 @@ class DaggerTrainer:
         for k in range(steps):
             expert = info["expert_action"]
             if k % stride == 0:
-                if cfg.skip_unobservable and not all(
-                    landmarks_in_view(info["positions"], info["headings"], ~self.mobile)
-                ):
+                if cfg.skip_unobservable and self._landmark_hidden(info):
                     skipped += 1
                 else:
                     self.data.append(obs["occupancy"], obs["gso"], expert)
