@@ -357,3 +357,35 @@ def test_hidden_start_share_needs_a_landmark_task():
 )
 def test_every_committed_train_config_loads(path):
     load_config(path)  # raises on an unknown key, a wrong type or an impossible value
+
+
+def test_gnn_hops_trains_a_k_hop_policy_that_hears_two_hops_away(tmp_path):
+    import numpy as np
+
+    with pytest.raises(ValueError, match="gnn_hops"):
+        make_config({"gnn_hops": -1})
+    cfg = load_config(SMOKE, ["episodes=1", "threads=1", "gnn_hops=2", "eval_every=0"])
+    t = DaggerTrainer(cfg, tmp_path / "k2")
+    try:
+        t.train()
+    finally:
+        t.close()
+    pol = load_policy(tmp_path / "k2" / "policy.pt")
+    assert pol.model.config.hops == 2
+    # a chain 0 - 1 - 2 - 3 - 4: robot 2 hears robot 0's map through robot 1 with k = 2 only
+    chain = np.zeros((5, 5), dtype=np.float32)
+    for i in range(4):
+        chain[i, i + 1] = chain[i + 1, i] = 1.0
+    rng = np.random.default_rng(3)
+    occ = (rng.random((5, 100, 100)) < 0.02).astype(np.uint8)
+    other = occ.copy()
+    other[0] = (rng.random((100, 100)) < 0.05).astype(np.uint8)
+    a = pol.act({"occupancy": occ, "gso": chain})
+    b = pol.act({"occupancy": other, "gso": chain})
+    assert np.abs(a[2] - b[2]).max() > 1e-6 and np.abs(a[3:] - b[3:]).max() == 0
+    # a one-hop warm start into a two-hop run is refused before anything is written
+    with pytest.raises(ValueError, match="architecture"):
+        DaggerTrainer(
+            load_config(SMOKE, ["gnn_hops=2", "init_policy=triangulation"]), tmp_path / "x"
+        )
+    assert not (tmp_path / "x").exists()

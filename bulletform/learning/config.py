@@ -64,6 +64,8 @@ class TrainConfig:
     hidden_start_share: float = 0.0
     """share of episodes (line, circle) whose random start is redrawn until some landmark lies in
     no mobile robot's map at t = 0 (about 36 % of the line's random starts are so); 0 = the paper"""
+    gnn_hops: int = 1
+    """k of the aggregation GNN: rounds of neighbour exchange per step (1 = the paper's one-hop)"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -89,6 +91,7 @@ class TrainConfig:
             "landmark_body": self.landmark_body in ("robot", "beacon"),
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
+            "gnn_hops": 0 <= self.gnn_hops <= 4,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

@@ -31,7 +31,7 @@ from bulletform.policy.checkpoint import (
     resolve,
     save_policy,
 )
-from bulletform.policy.model import FormationPolicy, gso_to_edge_index
+from bulletform.policy.model import FormationPolicy, PolicyConfig, gso_to_edge_index
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
@@ -72,7 +72,7 @@ class DaggerTrainer:
         self.n = self.env.num_robots
         self.mobile = ~self.env.landmark_mask
         torch.manual_seed(config.seed)
-        self.model = FormationPolicy()
+        self.model = FormationPolicy(PolicyConfig(hops=config.gnn_hops))
         self.optim = torch.optim.RMSprop(self.model.parameters(), lr=config.lr)
         self.episode = 0
         self.history: list[dict] = []
