@@ -253,3 +253,41 @@ def test_in_map_by_hand():
             [False, True, False, True, False],
         ],
     )
+
+
+@pytest.mark.parametrize("landmark", ["robot", "beacon"])
+def test_every_robot_return_lies_inside_its_links_culling_box(landmark, rng):
+    """The property culling rests on, checked on the full scan: each ray that hits a robot hits it
+    at a point inside the box of the link it hit (wheels turned, robots driven for 2 s)."""
+    import pybullet as p
+
+    hits = 0
+    for n in (4, 9):
+        pos, head = random_scene(rng, n)
+        pos *= 0.5  # crowd them: returns at short and long range
+        world = World(landmark_body=landmark)
+        try:
+            world.build(pos, head, rng.random(n) < 0.3)
+            for _ in range(40):
+                world.set_wheel_speeds(rng.uniform(-0.8, 0.8, (n, 2)))
+                world.step()
+            pos, head = world.poses()
+            lidar = Lidar(LidarConfig(culling=False, noise_std_m=0.0))
+            a, b = lidar.endpoints(pos, head, *lidar.segments(pos, head))
+            boxes = world.body_boxes()
+            index = {body: k for k, body in enumerate(world.robots)}
+            lo = np.broadcast_to(boxes.part_lo, (n, *boxes.part_lo.shape[-2:]))
+            hi = np.broadcast_to(boxes.part_hi, (n, *boxes.part_hi.shape[-2:]))
+            for k in range(0, len(a), 16000):
+                for body, link, _, xyz, _ in p.rayTestBatch(
+                    a[k : k + 16000], b[k : k + 16000], physicsClientId=world.client
+                ):
+                    if body < 0 or body == world.ground:
+                        continue
+                    j = index[body]
+                    q = boxes.rotations[j].T @ (np.array(xyz) - boxes.centres[j])
+                    assert np.all(lo[j, link + 1] <= q) and np.all(q <= hi[j, link + 1]), (j, link)
+                    hits += 1
+        finally:
+            world.close()
+    assert hits > 2000

@@ -25,13 +25,16 @@ WHEEL_MAX_TORQUE_NM = (
 
 
 @cache
-def robot_link_bounds(margin_m: float = 0.01, body: str = "robot") -> tuple[np.ndarray, np.ndarray]:
+def robot_link_bounds(
+    margin_m: float = 0.002, body: str = "robot"
+) -> tuple[np.ndarray, np.ndarray]:
     """Boxes ``lo, hi (K, 3)`` m around each of the K collision shapes of a ``body`` (a key of
     ``BODY_URDFS``), in its base (COM) frame.
 
     Measured once per process from the link AABBs (which include Bullet's collision margins) of a
     robot at rest pose in a scratch client, widened by ``margin_m`` (wheels spin: their 32-gon
-    outline moves by < 1 mm).
+    outline moves by < 0.5 mm; ``tests/test_lidar.py`` checks that every robot return of full
+    scans of moving teams lies inside its link's box).
     """
     c = p.connect(p.DIRECT)
     try:
