@@ -13,13 +13,17 @@ from bulletform.train import main
 SMOKE = "train/smoke.toml"
 
 
-def run(tmp, episodes, resume=False):
-    cfg = load_config(SMOKE, [f"episodes={episodes}", "threads=1"])
-    t = DaggerTrainer(cfg, tmp, resume=resume)
+def train(cfg, run_dir, resume=False):
+    """One training session of ``cfg`` in ``run_dir``, closed whatever happens."""
+    t = DaggerTrainer(cfg, run_dir, resume=resume)
     try:
         t.train()
     finally:
         t.close()
+
+
+def run(tmp, episodes, resume=False):
+    train(load_config(SMOKE, [f"episodes={episodes}", "threads=1"]), tmp, resume)
 
 
 def test_smoke_run_writes_checkpoint_policy_and_tensorboard(tmp_path):
@@ -86,11 +90,7 @@ def test_warm_start_copies_the_init_policy_and_records_it(tmp_path):
         ["episodes=1", "threads=1", "updates_per_episode=0", "task=circle"]
         + ["landmark_body=beacon", f"init_policy={tmp_path / 'init.pt'}"],
     )
-    t = DaggerTrainer(cfg, tmp_path / "r")
-    try:
-        t.train()
-    finally:
-        t.close()
+    train(cfg, tmp_path / "r")
     pol = load_policy(tmp_path / "r" / "policy.pt")
     for k, v in init.state_dict().items():
         assert torch.equal(pol.model.state_dict()[k], v), k
@@ -192,12 +192,7 @@ def test_prior_data_joins_the_updates_and_is_recorded(tmp_path, capsys):
         for k, e in enumerate(eps):
             if k > 0:  # the prior run grows between the sessions; D keeps its first cut
                 run(tmp_path / "first", 2, resume=True)
-            cfg = load_config(SMOKE, sets + [f"episodes={e}"])
-            t = DaggerTrainer(cfg, tmp_path / name, resume=k > 0)
-            try:
-                t.train()
-            finally:
-                t.close()
+            train(load_config(SMOKE, sets + [f"episodes={e}"]), tmp_path / name, resume=k > 0)
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
     b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
     for k in a["policy"]:
@@ -224,12 +219,7 @@ def test_ship_copies_one_run_and_averages_an_ensemble(tmp_path, monkeypatch, rng
     runs = []
     for seed in (0, 1):
         runs.append(tmp_path / f"r{seed}")
-        cfg = load_config(SMOKE, ["episodes=1", "threads=1", f"seed={seed}"])
-        t = DaggerTrainer(cfg, runs[-1])
-        try:
-            t.train()
-        finally:
-            t.close()
+        train(load_config(SMOKE, ["episodes=1", "threads=1", f"seed={seed}"]), runs[-1])
     monkeypatch.setattr(ship, "WEIGHTS_DIR", tmp_path / "w")
     assert ship.main(["--run-dir", str(runs[0]), "--name", "triangulation"]) == 0
     single = tmp_path / "w" / "triangulation.pt"
@@ -364,12 +354,10 @@ def test_gnn_hops_trains_a_k_hop_policy_that_hears_two_hops_away(tmp_path):
 
     with pytest.raises(ValueError, match="gnn_hops"):
         make_config({"gnn_hops": -1})
-    cfg = load_config(SMOKE, ["episodes=1", "threads=1", "gnn_hops=2", "eval_every=0"])
-    t = DaggerTrainer(cfg, tmp_path / "k2")
-    try:
-        t.train()
-    finally:
-        t.close()
+    train(
+        load_config(SMOKE, ["episodes=1", "threads=1", "gnn_hops=2", "eval_every=0"]),
+        tmp_path / "k2",
+    )
     pol = load_policy(tmp_path / "k2" / "policy.pt")
     assert pol.model.config.hops == 2
     # a chain 0 - 1 - 2 - 3 - 4: robot 2 hears robot 0's map through robot 1 with k = 2 only
