@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from bulletform.occupancy import cell_indices, occupancy_maps
-from bulletform.sim.lidar import Lidar, LidarConfig
+from bulletform.sim.lidar import MAX_RAYS_PER_BATCH, Lidar, LidarConfig
 from bulletform.sim.world import World
 
 NOISELESS = dict(noise_std_m=0.0)
@@ -278,9 +278,10 @@ def test_every_robot_return_lies_inside_its_links_culling_box(landmark, rng):
             index = {body: k for k, body in enumerate(world.robots)}
             lo = np.broadcast_to(boxes.part_lo, (n, *boxes.part_lo.shape[-2:]))
             hi = np.broadcast_to(boxes.part_hi, (n, *boxes.part_hi.shape[-2:]))
-            for k in range(0, len(a), 16000):
+            for k in range(0, len(a), MAX_RAYS_PER_BATCH):
+                batch = slice(k, k + MAX_RAYS_PER_BATCH)
                 for body, link, _, xyz, _ in p.rayTestBatch(
-                    a[k : k + 16000], b[k : k + 16000], physicsClientId=world.client
+                    a[batch], b[batch], physicsClientId=world.client
                 ):
                     if body < 0 or body == world.ground:
                         continue
