@@ -9,6 +9,10 @@ One-off runs (no config)::
 
     python -m bulletform.evaluate --controller expert --task triangulation --num-robots 5 --trials 100 --duration 60
     python -m bulletform.evaluate --policy runs/x/policy.pt --task triangulation --num-robots 9 --trials 20
+    python -m bulletform.evaluate --policy triangulation --num-robots 9 --trials 10 --handover 20
+
+``--handover S`` is a hold test: the expert drives the first S seconds (it converges in about 4),
+then the learned policy must keep the formation it is handed; Ē_g/d* and success read as usual.
 """
 
 from __future__ import annotations
@@ -72,6 +76,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="Ray cluster address HOST:PORT (default: start a local Ray with --workers CPUs); "
         "policies must be shipped names or paths every node can read",
     )
+    ap.add_argument(
+        "--handover",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="one-off learned run: the expert drives the first S seconds, then the policy "
+        "(does it hold the expert's formation?)",
+    )
     ap.add_argument("--no-figures", action="store_true", help="skip PNG/GIF figures")
     return ap
 
@@ -87,8 +99,18 @@ def one_off(args) -> int:
         if args.controller == "expert" or (args.controller is None and args.policy is None)
         else (args.policy or args.task)
     )
+    if args.handover and (ctrl == "expert" or args.handover >= duration):
+        raise ValueError("--handover needs a learned policy and must be shorter than --duration")
     trials = [
-        Trial("oneoff", args.task, ctrl, args.num_robots, args.seed + s, duration)
+        Trial(
+            "oneoff",
+            args.task,
+            ctrl,
+            args.num_robots,
+            args.seed + s,
+            duration,
+            handover_s=args.handover,
+        )
         for s in range(trials_n)
     ]
     check_policies(trials)
@@ -115,6 +137,11 @@ def one_off(args) -> int:
         f"  Ē_g/d*      = median {np.median(ge):.2f} % [IQR {np.percentile(ge, 25):.2f}-{np.percentile(ge, 75):.2f}], "
         f"mean {ge.mean():.2f} ± {ge.std(ddof=1) if len(ge) > 1 else 0:.2f} %"
     )
+    if args.handover:
+        he = 100 * np.array([r["handover_error"] for r in rows])
+        print(
+            f"  E_g/d* at the hand-over ({args.handover:g} s) = median {np.median(he):.2f} %, max {he.max():.2f} %"
+        )
     print(f"  T_converge(5%) = {med('t_converge_5')}")
     print(f"  T_settle(5%)   = {med('t_settle_5')}")
     for line in circle_centre_lines(rows):
@@ -133,6 +160,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.duration is not None and args.duration <= 0:
         print("error: --duration must be positive", file=sys.stderr)
+        return 2
+    if args.handover < 0 or (args.handover and args.config):
+        print(
+            "error: --handover takes seconds >= 0, for a one-off run (no --config)", file=sys.stderr
+        )
         return 2
     try:
         if args.config is None:

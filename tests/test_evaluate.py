@@ -272,3 +272,43 @@ def test_summary_counts_starts_that_lost_a_landmark(tmp_path):
         "(mean Ē_g/d* 57.00 %, success 10 % 1 / 2); in every landmark's view at t = 0: 1 of 3 "
         "starts (mean Ē_g/d* 2.00 %, success 10 % 1 / 1)"
     ) in text
+
+
+class _StopPolicy:
+    """A learned-controller stand-in: every robot stops; counts its calls."""
+
+    task, env_kwargs = None, {}
+
+    def __init__(self):
+        self.calls = 0
+
+    def act(self, obs):
+        self.calls += 1
+        return np.zeros((len(obs["occupancy"]), 2), dtype=np.float32)
+
+
+def test_handover_trial_follows_the_expert_then_the_policy():
+    from bulletform.evaluation.rollout import run_trial
+
+    stop = _StopPolicy()
+    held = run_trial("triangulation", stop, 4, seed=3, duration_s=3.0, handover_s=2.0)
+    expert = run_trial("triangulation", "expert", 4, seed=3, duration_s=2.0)
+    # until the hand-over it is the expert's run, step for step
+    assert held["handover_positions"] == expert["final_positions"]
+    assert held["handover_error"] == expert["final_error"]
+    assert stop.calls == 20  # the last 1 s at 0.05 s per step
+    # stopped wheels: the formation stays where the expert left it (a short coast at most)
+    moved = np.abs(np.array(held["final_positions"]) - np.array(held["handover_positions"]))
+    assert moved.max() < 0.05
+    with pytest.raises(ValueError, match="learned controller"):
+        run_trial("triangulation", "expert", 4, seed=3, duration_s=3.0, handover_s=1.0)
+    with pytest.raises(ValueError, match="before the end"):
+        run_trial("triangulation", stop, 4, seed=3, duration_s=3.0, handover_s=3.0)
+
+
+def test_handover_cli_refuses_bad_input(capsys):
+    assert main(["--controller", "expert", "--trials", "1", "--handover", "5"]) == 2
+    assert "learned policy" in capsys.readouterr().err
+    assert main(["--policy", "triangulation", "--trials", "1", "--handover", "-1"]) == 2
+    assert main(["--config", "evaluate/default.toml", "--handover", "5"]) == 2
+    assert "one-off" in capsys.readouterr().err

@@ -35,10 +35,12 @@ class Trial:
     duration_s: float
     record: bool = False
     animate: bool = False  # also render the episode for episode.gif (not part of the key)
+    handover_s: float = 0.0  # > 0: the expert drives until then, the policy after (a hold test)
 
     @property
     def key(self) -> str:
-        return f"{self.group}|{self.task}|{self.controller}|{self.num_robots}|{self.seed}|{self.duration_s}"
+        key = f"{self.group}|{self.task}|{self.controller}|{self.num_robots}|{self.seed}|{self.duration_s}"
+        return key + (f"|handover{self.handover_s}" if self.handover_s else "")
 
 
 _PROTOCOL_KEYS = {
@@ -160,6 +162,7 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
         record=trial.record,
         env_kwargs=env_kwargs,
         render_every=ANIMATION_EVERY if trial.animate else 0,
+        handover_s=trial.handover_s,
     )
     rec, frames = res.pop("record", None), res.pop("frames", None)
     return {**asdict(trial), **res, **extra, "key": trial.key}, rec, frames

@@ -37,6 +37,7 @@ def run_trial(
     record: bool = False,
     env_kwargs: dict | None = None,
     render_every: int = 0,
+    handover_s: float = 0.0,
 ) -> dict:
     """Run one episode. ``controller`` is ``"expert"`` or an object with ``act(obs) -> (N, 2)``.
 
@@ -46,10 +47,18 @@ def run_trial(
     (per landmark, the fraction of control steps at which it lies in some mobile robot's map
     square, :func:`~bulletform.occupancy.landmarks_in_view`) and ``landmark_in_view_at_start``
     (per landmark, whether it does so at t = 0) and, with ``record``, the :class:`~bulletform.recording.EpisodeRecord` under ``"record"``.
+    ``handover_s > 0`` (a learned ``controller`` only): the expert drives until ``t = handover_s``
+    s, then ``controller`` takes over from the expert's (converged) formation, a test of whether
+    the policy *holds* a formation rather than reaches it; adds ``handover_error`` (E_g/d* at the
+    hand-over) and ``handover_positions``.
     ``render_every > 0`` also returns ``"frames"``: the env's ``rgb_array`` image every that many steps
     (``uint8 (F, 320, 320, 3)``); rendering only reads the simulation, so the metrics are unchanged.
     """
     expert = isinstance(controller, str) and controller == "expert"
+    if handover_s < 0 or (handover_s > 0 and expert):
+        raise ValueError("handover_s must be >= 0 and needs a learned controller")
+    if handover_s >= duration_s > 0 and handover_s > 0:
+        raise ValueError(f"handover_s = {handover_s} s must be before the end ({duration_s} s)")
     kwargs = dict(env_kwargs or {})
     if render_every:
         kwargs.update(render_mode="rgb_array", render_size=320)
@@ -64,6 +73,7 @@ def run_trial(
         lm = np.asarray(info["landmark_mask"], dtype=bool)
         in_view = np.zeros(int(lm.sum()))
         in_view_at_start = None
+        handover = None
         for k in range(steps):
             if lm.any():
                 now = landmarks_in_view(info["positions"], info["headings"], lm)
@@ -72,7 +82,10 @@ def run_trial(
                     in_view_at_start = now
             if render_every and k % render_every == 0:
                 frames.append(env.render())
-            action = info["expert_action"] if expert else controller.act(obs)
+            led = expert or info["time"] < handover_s - 1e-9  # the expert leads until hand-over
+            if not led and handover is None and handover_s > 0:
+                handover = (info["formation_error"], info["positions"].copy())
+            action = info["expert_action"] if led else controller.act(obs)
             if rec is not None:
                 rec.add(
                     info["time"],
@@ -102,6 +115,9 @@ def run_trial(
             start_positions=np.round(start, 3).tolist(),
             final_positions=np.round(info["positions"], 3).tolist(),
         )
+        if handover is not None:
+            out["handover_error"] = float(handover[0])
+            out["handover_positions"] = np.round(handover[1], 3).tolist()
         if lm.any():
             out["landmark_in_view"] = np.round(in_view / max(steps, 1), 4).tolist()
             if in_view_at_start is not None:
