@@ -72,6 +72,8 @@ def test_bad_configs_are_named():
         make_config({"episodes": "many"})
     with pytest.raises(ValueError, match="landmark_body"):
         make_config({"landmark_body": "tree"})
+    with pytest.raises(ValueError, match="eval_handover_s"):
+        make_config({"eval_handover_s": 40.0, "eval_duration_s": 40.0})  # no time left to hold
 
 
 def test_warm_start_copies_the_init_policy_and_records_it(tmp_path):
@@ -377,3 +379,29 @@ def test_gnn_hops_trains_a_k_hop_policy_that_hears_two_hops_away(tmp_path):
             load_config(SMOKE, ["gnn_hops=2", "init_policy=triangulation"]), tmp_path / "x"
         )
     assert not (tmp_path / "x").exists()
+
+
+def test_in_training_hold_evaluation_matches_a_direct_hold_trial(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from bulletform.evaluation.rollout import run_trial
+
+    sets = ["episodes=1", "threads=1", "eval_trials=1", "eval_duration_s=2.0"]
+    train(load_config(SMOKE, sets + ["eval_handover_s=1.0"]), tmp_path / "r")
+    ckpt = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=True)
+    ev = json.loads(ckpt["history"])[-1]["eval"]
+    # the hold test of the saved policy, run here by hand on the evaluation's first start
+    held = run_trial(
+        "triangulation",
+        load_policy(tmp_path / "r" / "policy.pt"),
+        5,
+        10_000_000,
+        2.0,
+        handover_s=1.0,
+    )
+    assert ev["5"]["hold_formation_error"] == pytest.approx(held["group_error"], rel=1e-6)
+    assert ev["5"]["hold_success_10"] == float(held["success_10"])
+    assert ev["5"]["hold_formation_error"] != ev["5"]["formation_error"]  # a different trial
+    assert "formation_error" in ev["7"] and "hold_formation_error" in ev["7"]
+    acc = EventAccumulator(str(tmp_path / "r")).Reload()
+    assert {"eval/hold_formation_error_N5", "eval/formation_error_N5"} <= set(acc.Tags()["scalars"])

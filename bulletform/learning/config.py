@@ -48,6 +48,9 @@ class TrainConfig:
     """length of each evaluation trial, seconds"""
     eval_other_num_robots: int = 7
     """a team size not trained on, evaluated beside the training size (triangulation only)"""
+    eval_handover_s: float = 0.0
+    """> 0: each evaluation also runs the hold test on the same starts (the expert drives this
+    many seconds, then the policy; ``eval/hold_*`` tags); 0 = off"""
     image_every: int = 10
     """log a few occupancy maps every this many episodes"""
     lidar_noise_std_m: float = 0.03
@@ -86,6 +89,7 @@ class TrainConfig:
             "eval_trials": self.eval_trials >= 0,
             "eval_duration_s": self.eval_duration_s > 0,
             "eval_other_num_robots": self.eval_other_num_robots >= 2,
+            "eval_handover_s": 0.0 <= self.eval_handover_s < self.eval_duration_s,
             "image_every": self.image_every >= 0,
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),

@@ -151,7 +151,14 @@ class DaggerTrainer:
             diff = {
                 k: (saved.get(k), v) for k, v in self.cfg.to_dict().items() if saved.get(k) != v
             }
-            allowed = {"episodes", "threads", "eval_every", "eval_trials", "image_every"}
+            allowed = {
+                "episodes",
+                "threads",
+                "eval_every",
+                "eval_trials",
+                "eval_handover_s",
+                "image_every",
+            }
             if set(diff) - allowed:
                 raise ValueError(
                     f"--resume: config differs from the run's in {sorted(set(diff) - allowed)}"
@@ -306,23 +313,28 @@ class DaggerTrainer:
         sizes = [self.n] + ([cfg.eval_other_num_robots] if cfg.task == "triangulation" else [])
         out = {}
         for n in sizes:
-            trials = [
-                run_trial(
-                    cfg.task,
-                    policy,
-                    n if cfg.task == "triangulation" else None,
-                    seed=10_000_000 + s,
-                    duration_s=cfg.eval_duration_s,
-                    env_kwargs=self.env_kwargs,
-                )
-                for s in range(cfg.eval_trials)
-            ]
-            out[n] = {
-                "success_10": float(np.mean([t["success_10"] for t in trials])),
-                "formation_error": float(np.median([t["group_error"] for t in trials])),
-            }
-            self.writer.add_scalar(f"eval/success_10_N{n}", out[n]["success_10"], episode)
-            self.writer.add_scalar(f"eval/formation_error_N{n}", out[n]["formation_error"], episode)
+            out[n] = {}
+            for tag, handover_s in [("", 0.0)] + (
+                [("hold_", cfg.eval_handover_s)] if cfg.eval_handover_s > 0 else []
+            ):
+                trials = [
+                    run_trial(
+                        cfg.task,
+                        policy,
+                        n if cfg.task == "triangulation" else None,
+                        seed=10_000_000 + s,
+                        duration_s=cfg.eval_duration_s,
+                        env_kwargs=self.env_kwargs,
+                        handover_s=handover_s,
+                    )
+                    for s in range(cfg.eval_trials)
+                ]
+                for key, value in (
+                    ("success_10", float(np.mean([t["success_10"] for t in trials]))),
+                    ("formation_error", float(np.median([t["group_error"] for t in trials]))),
+                ):
+                    out[n][tag + key] = value
+                    self.writer.add_scalar(f"eval/{tag}{key}_N{n}", value, episode)
         return out
 
     def train(self) -> dict:
