@@ -57,7 +57,7 @@ def run_trial(
     expert = isinstance(controller, str) and controller == "expert"
     if handover_s < 0 or (handover_s > 0 and expert):
         raise ValueError("handover_s must be >= 0 and needs a learned controller")
-    if handover_s >= duration_s > 0 and handover_s > 0:
+    if 0 < duration_s <= handover_s:
         raise ValueError(f"handover_s = {handover_s} s must be before the end ({duration_s} s)")
     kwargs = dict(env_kwargs or {})
     if render_every:
