@@ -311,12 +311,13 @@ class DaggerTrainer:
         cfg = self.cfg
         policy = Policy(self.model.eval(), {"task": cfg.task, "env_kwargs": self.env_kwargs})
         sizes = [self.n] + ([cfg.eval_other_num_robots] if cfg.task == "triangulation" else [])
+        modes = {"": 0.0}  # tag prefix -> hand-over time (0: the policy drives from the start)
+        if cfg.eval_handover_s > 0:
+            modes["hold_"] = cfg.eval_handover_s
         out = {}
         for n in sizes:
             out[n] = {}
-            for tag, handover_s in [("", 0.0)] + (
-                [("hold_", cfg.eval_handover_s)] if cfg.eval_handover_s > 0 else []
-            ):
+            for tag, handover_s in modes.items():
                 trials = [
                     run_trial(
                         cfg.task,
