@@ -84,6 +84,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="one-off learned run: the expert drives the first S seconds, then the policy "
         "(does it hold the expert's formation?)",
     )
+    ap.add_argument(
+        "--forward-deadband",
+        type=float,
+        default=None,
+        metavar="F",
+        help="one-off learned run: each robot zeroes its forward command when it is below F of "
+        "full wheel speed (an output stage after the network; default 0 = off)",
+    )
     ap.add_argument("--no-figures", action="store_true", help="skip PNG/GIF figures")
     return ap
 
@@ -101,6 +109,12 @@ def one_off(args) -> int:
     )
     if args.handover and (ctrl == "expert" or args.handover >= duration):
         raise ValueError("--handover needs a learned policy and must be shorter than --duration")
+    if args.forward_deadband:
+        from bulletform.policy.checkpoint import check_deadband
+
+        if ctrl == "expert":
+            raise ValueError("--forward-deadband needs a learned policy")
+        check_deadband(args.forward_deadband)
     trials = [
         Trial(
             "oneoff",
@@ -110,6 +124,7 @@ def one_off(args) -> int:
             args.seed + s,
             duration,
             handover_s=args.handover,
+            forward_deadband=args.forward_deadband or 0.0,
         )
         for s in range(trials_n)
     ]
@@ -165,6 +180,9 @@ def main(argv: list[str] | None = None) -> int:
         print(
             "error: --handover takes seconds >= 0, for a one-off run (no --config)", file=sys.stderr
         )
+        return 2
+    if args.forward_deadband and args.config:
+        print("error: --forward-deadband is for a one-off run (no --config)", file=sys.stderr)
         return 2
     try:
         if args.config is None:

@@ -72,3 +72,23 @@ def saturate_wheel_speeds(
     peak = np.max(np.abs(u), axis=-1, keepdims=True)
     scale = np.where(peak > max_speed, max_speed / np.maximum(peak, 1e-12), 1.0)
     return u * scale
+
+
+def forward_deadband(actions: np.ndarray, threshold: float) -> np.ndarray:
+    """Zero the forward part of normalised wheel speeds ``(N, 2)`` ``[u_L, u_R]`` where it is small.
+
+    Each robot's action splits into forward ``f = (u_L + u_R) / 2`` and turn ``w = (u_R - u_L) / 2``;
+    where ``|f| < threshold`` (fraction of full scale) ``f`` becomes 0 and ``w`` is kept, so the
+    robot turns on the spot instead of creeping. Other rows are returned unchanged. float32.
+    """
+    a = np.asarray(actions, dtype=np.float32)
+    if threshold <= 0:
+        return a
+    f = 0.5 * (a[..., 0] + a[..., 1])
+    small = np.abs(f) < threshold
+    if not small.any():
+        return a
+    w = 0.5 * (a[..., 1] - a[..., 0])
+    out = a.copy()
+    out[small] = np.stack([-w[small], w[small]], axis=-1)
+    return out

@@ -312,3 +312,38 @@ def test_handover_cli_refuses_bad_input(capsys):
     assert main(["--policy", "triangulation", "--trials", "1", "--handover", "-1"]) == 2
     assert main(["--config", "evaluate/default.toml", "--handover", "5"]) == 2
     assert "one-off" in capsys.readouterr().err
+
+
+def test_forward_deadband_stops_a_creeping_team(tmp_path, creeping_policy):
+    """Closed loop: a network that creeps forward at 3 % of full speed moves the team 1.2 m/s x
+    0.03 x 3 s ≈ 0.1 m; with a 5 % forward dead band it stays where it started."""
+    from bulletform.evaluation.rollout import run_trial
+    from bulletform.policy.checkpoint import load_policy
+
+    path = tmp_path / "creep.pt"
+    save_policy(path, creeping_policy(0.03), {"task": "triangulation"})
+    moved = {}  # m, per robot
+    for band in (0.0, 0.05):
+        res = run_trial("triangulation", load_policy(path, forward_deadband=band), 4, 3, 3.0)
+        d = np.array(res["final_positions"]) - np.array(res["start_positions"])
+        moved[band] = np.linalg.norm(d, axis=1)
+    assert np.all((moved[0.0] > 0.08) & (moved[0.0] < 0.13))
+    assert moved[0.05].max() < 0.005
+    # the one-off CLI applies an override, records it and keys the rows by it
+    args = ["--policy", str(path), "--num-robots", "4", "--trials", "1", "--duration", "1"]
+    assert (
+        main([*args, "--forward-deadband", "0.05", "--workers", "1", "--out", str(tmp_path / "r")])
+        == 0
+    )
+    row = json.loads((tmp_path / "r" / "trials.jsonl").read_text())
+    assert row["forward_deadband"] == 0.05 and row["key"].endswith("|deadband0.05")
+    assert np.allclose(row["final_positions"], row["start_positions"], atol=0.005)
+
+
+def test_forward_deadband_cli_refuses_bad_input(capsys):
+    assert main(["--controller", "expert", "--trials", "1", "--forward-deadband", "0.05"]) == 2
+    assert "learned policy" in capsys.readouterr().err
+    assert main(["--policy", "triangulation", "--trials", "1", "--forward-deadband", "-1"]) == 2
+    assert "forward_deadband" in capsys.readouterr().err
+    assert main(["--config", "evaluate/default.toml", "--forward-deadband", "0.05"]) == 2
+    assert "one-off" in capsys.readouterr().err

@@ -1,6 +1,7 @@
 import numpy as np
 
 from bulletform.kinematics import (
+    forward_deadband,
     integrate,
     lookahead_point,
     lookahead_transform,
@@ -54,3 +55,27 @@ def test_lookahead_matches_paper_matrix(rng):
 def test_saturation_keeps_ratio():
     u = saturate_wheel_speeds(np.array([[2.4, -1.2], [0.3, 0.6]]), 1.2)
     np.testing.assert_allclose(u, [[1.2, -0.6], [0.3, 0.6]])
+
+
+def test_forward_deadband_zeroes_only_small_forward_commands():
+    a = np.array(
+        [
+            [0.03, 0.05],  # forward 0.04 < 0.05, turn 0.01: turns on the spot
+            [0.10, 0.12],  # forward 0.11: unchanged
+            [-0.02, -0.04],  # forward -0.03: |f| < 0.05, turn -0.01
+            [-0.5, 0.5],  # pure turn: stays a pure turn
+        ],
+        dtype=np.float32,
+    )
+    out = forward_deadband(a, 0.05)
+    np.testing.assert_allclose(out[0], [-0.01, 0.01], atol=1e-7)
+    np.testing.assert_array_equal(out[1], a[1])
+    np.testing.assert_allclose(out[2], [0.01, -0.01], atol=1e-7)
+    np.testing.assert_array_equal(out[3], a[3])
+    at = np.array([[0.25, 0.25]], dtype=np.float32)  # forward exactly at the threshold: kept
+    np.testing.assert_array_equal(forward_deadband(at, 0.25), at)
+    # the turn rate (u_R - u_L) / l of every robot is what it was
+    np.testing.assert_allclose(out[:, 1] - out[:, 0], a[:, 1] - a[:, 0], atol=1e-7)
+    # threshold 0 is the identity; the input is never modified
+    np.testing.assert_array_equal(forward_deadband(a, 0.0), a)
+    assert a[0, 0] == np.float32(0.03)

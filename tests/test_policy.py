@@ -165,3 +165,21 @@ def test_ensemble_acts_with_the_mean_of_its_members(tmp_path, rng):
     torch.save(data, tmp_path / "bad.pt")
     with pytest.raises(ValueError, match="member 1: architecture mismatch"):
         load_policy(tmp_path / "bad.pt")
+
+
+def test_forward_deadband_is_applied_after_the_network(tmp_path, rng, creeping_policy):
+    path = tmp_path / "creep.pt"
+    save_policy(path, creeping_policy(0.03), {"task": "triangulation"})
+    occ, gso = random_team(rng, 5)
+    obs = {"occupancy": occ, "gso": gso}
+    for fast in (False, True):
+        raw = load_policy(path, fast=fast)  # off by default: the network's own output
+        assert raw.forward_deadband == 0.0
+        np.testing.assert_allclose(raw.act(obs), np.full((5, 2), 0.03), atol=1e-6)
+        banded = load_policy(path, fast=fast, forward_deadband=0.05)
+        np.testing.assert_array_equal(banded.act(obs), np.zeros((5, 2), np.float32))
+        below = load_policy(path, fast=fast, forward_deadband=0.02)  # 0.03 is above it: kept
+        np.testing.assert_array_equal(below.act(obs), raw.act(obs))
+    for bad in (-0.1, 1.0, "0.1", True):
+        with pytest.raises(ValueError, match="forward_deadband"):
+            load_policy(path, forward_deadband=bad)

@@ -36,11 +36,13 @@ class Trial:
     record: bool = False
     animate: bool = False  # also render the episode for episode.gif (not part of the key)
     handover_s: float = 0.0  # > 0: the expert drives until then, the policy after (a hold test)
+    forward_deadband: float = 0.0  # > 0: the policy's forward dead band (Policy)
 
     @property
     def key(self) -> str:
         key = f"{self.group}|{self.task}|{self.controller}|{self.num_robots}|{self.seed}|{self.duration_s}"
-        return key + (f"|handover{self.handover_s}" if self.handover_s else "")
+        key += f"|handover{self.handover_s}" if self.handover_s else ""
+        return key + (f"|deadband{self.forward_deadband}" if self.forward_deadband else "")
 
 
 _PROTOCOL_KEYS = {
@@ -142,10 +144,15 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
     controller, extra = "expert", {"cpu": cpu_model()}
     if trial.controller != "expert":
         extra["policy_sha256"] = policy_fingerprint(trial.controller)
-        cache_key = (trial.controller, extra["policy_sha256"])  # a rewritten file is reloaded
+        # a rewritten file is reloaded
+        cache_key = (trial.controller, extra["policy_sha256"], trial.forward_deadband)
         if cache_key not in _POLICIES:
-            _POLICIES[cache_key] = load_policy(trial.controller, fast=True)
+            _POLICIES[cache_key] = load_policy(
+                trial.controller, fast=True, forward_deadband=trial.forward_deadband
+            )
         controller = _POLICIES[cache_key]
+        if trial.forward_deadband:
+            extra["forward_deadband"] = trial.forward_deadband
         if controller.task not in (None, trial.task):
             raise ValueError(
                 f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"

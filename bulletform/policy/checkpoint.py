@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bulletform.kinematics import forward_deadband
 from bulletform.policy.model import FormationPolicy, PolicyConfig
 
 FORMAT = "bulletform-policy"
@@ -132,11 +133,21 @@ def models_from_checkpoint(data: dict, source: str = "checkpoint") -> list[Forma
     return [model_from_checkpoint(m, f"{source} member {k}") for k, m in enumerate(members)]
 
 
+def check_deadband(value) -> float:
+    """A forward dead band: a number in [0, 1) (fraction of full wheel speed)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1:
+        raise ValueError(f"forward_deadband must be a number in [0, 1), got {value!r}")
+    return float(value)
+
+
 class Policy:
     """A loaded policy: ``act(obs, decentralized=False) -> float32 (N, 2)``.
 
     ``model`` is one :class:`FormationPolicy` or a list of them (an ensemble): each robot then runs
     every member (each with its own feature exchange) and applies the mean of their actions.
+    ``forward_deadband`` (default 0 = off): each robot zeroes the forward part of its own action
+    when it is below this fraction of full speed (:func:`~bulletform.kinematics.forward_deadband`),
+    a local output stage after the network (README "Holding versus reaching": it did not help).
     """
 
     def __init__(
@@ -144,12 +155,14 @@ class Policy:
         model: FormationPolicy | list[FormationPolicy],
         metadata: dict | None = None,
         fast: bool = False,
+        forward_deadband: float = 0.0,
     ):
         self.models = [m.eval() for m in (model if isinstance(model, list) else [model])]
         if not self.models:
             raise ValueError("a policy needs at least one network")
         self.model = self.models[0]  # the network (the first member of an ensemble)
         self.metadata = metadata or {}
+        self.forward_deadband = check_deadband(forward_deadband)
         self.task = self.metadata.get("task")
         # environment keywords the policy was trained with (e.g. landmark_body); evaluation uses them
         self.env_kwargs = dict(self.metadata.get("env_kwargs") or {})
@@ -171,7 +184,8 @@ class Policy:
             acts = [f.act(occ, gso) for f in self._fast]
         else:
             acts = [m.act_batched(occ, gso) for m in self.models]
-        return acts[0] if len(acts) == 1 else np.mean(acts, axis=0).astype(np.float32)
+        out = acts[0] if len(acts) == 1 else np.mean(acts, axis=0).astype(np.float32)
+        return forward_deadband(out, self.forward_deadband)
 
     __call__ = act
 
@@ -193,11 +207,19 @@ def resolve(name_or_path: str | Path) -> Path:
     return path
 
 
-def load_policy(name_or_path: str | Path, fast: bool = False) -> Policy:
+def load_policy(
+    name_or_path: str | Path, fast: bool = False, forward_deadband: float = 0.0
+) -> Policy:
     """A shipped name (``"triangulation"``, ``"line"``, ``"circle"``) or a policy file path → :class:`Policy`.
 
     Training writes ``policy.pt`` in this format beside its resumable ``checkpoint.pt``.
+    ``forward_deadband``: see :class:`Policy`.
     """
     path = resolve(name_or_path)
     data = read_checkpoint(path)
-    return Policy(models_from_checkpoint(data, str(path)), data.get("metadata", {}), fast=fast)
+    return Policy(
+        models_from_checkpoint(data, str(path)),
+        data.get("metadata", {}),
+        fast=fast,
+        forward_deadband=forward_deadband,
+    )
