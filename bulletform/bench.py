@@ -53,12 +53,16 @@ def bench_lidar(reps: int) -> dict:
             reps,
         )
         boxes = env.world.body_boxes()
-        owner, cast, s0, s1 = lidar.segments(pos, head, boxes)
+        *seg, entry = lidar.segments_with_entry(pos, head, boxes)
         one_box = lidar.segments(pos, head, replace(boxes, part_lo=None, part_hi=None))
-        # the floor of any exact culling: casting only the rays that do return a robot
+        # what the pipeline casts: the link-box segments, trimmed by the height filter (noise on)
+        noise = rng.standard_normal((9, lidar.rays_per_scan)) * lidar.config.noise_std_m
+        owner, cast, s0, s1 = lidar.trim_to_kept(*seg, entry, noise[seg[0], seg[1]])
+        # the floor of any exact culling: casting only the rays whose return is kept
         a_, b_ = lidar.endpoints(pos, head, owner, cast, s0, s1)
-        ids, _ = lidar._cast(client, a_, b_)
-        returns = (ids >= 0) & (ids != env.world.ground)
+        ids, frac = lidar._cast(client, a_, b_)
+        z = a_[:, 2] + frac * (b_[:, 2] - a_[:, 2]) + lidar._dir_body[cast, 2] * noise[owner, cast]
+        returns = (ids >= 0) & (ids != env.world.ground) & (z >= lidar.config.ground_filter_m)
         a_, b_ = a_[returns], b_[returns]
         hits_only = _median_time(lambda: lidar._cast(client, a_, b_), reps)
         # bare full scan: the same 9 x 14400 rays, rayTestBatch only
@@ -81,6 +85,7 @@ def bench_lidar(reps: int) -> dict:
             "full_scan_maps_per_s": 9 / bare_t,
             "speedup_vs_full_scan": bare_t / pipeline,
             "rays_cast_per_step": int(len(cast)),
+            "rays_cast_before_height_trim": int(len(seg[1])),
             "rays_cast_one_box_per_robot": int(len(one_box[1])),
             "rays_returning_a_robot": int(returns.sum()),
             "returning_rays_only_ms": 1e3 * hits_only,
@@ -261,7 +266,7 @@ def main(argv=None) -> int:
         (
             "bound for exact culling",
             f"{L['speedup_bound_exact_culling']:.1f}x",
-            f"casting only the {L['rays_returning_a_robot']} rays that return a robot",
+            f"casting only the {L['rays_returning_a_robot']} rays whose robot return is kept",
         ),
         *[
             (

@@ -21,6 +21,7 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
         0
         < lidar["rays_returning_a_robot"]
         <= lidar["rays_cast_per_step"]
+        <= lidar["rays_cast_before_height_trim"]
         <= lidar["rays_cast_one_box_per_robot"]
         < lidar["rays_full_scan"]
     )

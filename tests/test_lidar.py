@@ -292,3 +292,43 @@ def test_every_robot_return_lies_inside_its_links_culling_box(landmark, rng):
         finally:
             world.close()
     assert hits > 2000
+
+
+@pytest.mark.parametrize("noise,dropout", [(0.0, 0.0), (0.03, 0.0), (0.03, 0.3)])
+def test_height_filter_trim_casts_fewer_rays_and_keeps_the_full_scan(noise, dropout, rng):
+    """Downward rays that can only meet a robot below ``ground_filter_m`` (its wheels' feet, at
+    1-2 m), and rays that dropout removes, are not cast; the points stay the full scan's."""
+    pos = np.array([[0.0, 0.0], [1.2, 0.1], [-0.3, 1.6], [2.6, -1.1], [-1.4, -1.0]])
+    scenes = [(pos, np.array([0.3, 2.0, -1.0, 0.5, 4.0]))]
+    scenes += [random_scene(rng, 9) for _ in range(3)]
+    trimmed = 0
+    for pos, head in scenes:
+        world = World()
+        try:
+            world.build(pos, head, np.zeros(len(pos), bool))
+            p, h = world.poses()
+            points = {}
+            for culling in (False, True):
+                lidar = Lidar(LidarConfig(noise_std_m=noise, dropout=dropout, culling=culling))
+                pts, owner = lidar.scan(
+                    world.client, p, h, np.random.default_rng(5), world.ground, world.body_boxes()
+                )
+                order = np.lexsort((*pts.T, owner))
+                points[culling] = (pts[order], owner[order])
+            assert np.array_equal(points[True][1], points[False][1])
+            np.testing.assert_allclose(points[True][0], points[False][0], atol=1e-9)
+            # by hand: a noiseless ray of elevation el ends where it sinks below the filter height
+            lidar = Lidar(LidarConfig(noise_std_m=0.0))
+            owner, ray, s0, s1, entry = lidar.segments_with_entry(p, h, world.body_boxes())
+            o2, r2, _, e2 = lidar.trim_to_kept(owner, ray, s0, s1, entry)
+            el = lidar.elevations[r2 // lidar.n_azimuth]
+            below = el < 0
+            limit = (lidar.config.height_m - lidar.config.ground_filter_m) / np.sin(-el[below])
+            assert np.all(e2[below] <= limit + 1e-12)
+            assert np.all(
+                lidar.config.height_m + np.sin(el) * e2 >= lidar.config.ground_filter_m - 1e-9
+            )
+            trimmed += len(ray) - len(r2)
+        finally:
+            world.close()
+    assert trimmed > 100

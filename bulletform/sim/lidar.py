@@ -210,6 +210,13 @@ class Lidar:
     def segments(self, positions, headings, boxes: BodyBoxes | None = None):
         """The ray segments to cast: ``owner, ray, start_m, end_m`` (distances along each ray).
 
+        :meth:`segments_with_entry` also gives where each first enters a box.
+        """
+        return self.segments_with_entry(positions, headings, boxes)[:4]
+
+    def segments_with_entry(self, positions, headings, boxes: BodyBoxes | None = None):
+        """``owner, ray, start_m, end_m, entry_m``: the segments and their first box entry (m).
+
         Full scan (culling off): every ray from ``min_range_m`` to ``range_m``. Culling keeps only
         the rays that pass through another robot's oriented bounding box before they reach the
         ground plane and, when ``boxes`` has per-link boxes, through one of those; it ends each
@@ -224,7 +231,7 @@ class Lidar:
         if not c.culling:
             owner = np.repeat(np.arange(n), self.rays_per_scan)
             ray = np.tile(np.arange(self.rays_per_scan), n)
-            return owner, ray, self._start[ray], self._end[ray]
+            return owner, ray, self._start[ray], self._end[ray], self._start[ray]
         if boxes is None:
             boxes = BodyBoxes.cylinders(positions, self.body_radius_m, self.body_top_m)
         ii, jj, *rect = self._pair_rectangles(positions, headings, boxes)
@@ -251,27 +258,57 @@ class Lidar:
             self._ground_end[ray],
         )
         hit = np.flatnonzero(t_enter < t_exit)
-        pair, ray, t_exit = pair[hit], ray[hit], t_exit[hit]
+        pair, ray, t_enter, t_exit = pair[hit], ray[hit], t_enter[hit], t_exit[hit]
         if boxes.part_lo is not None:  # keep rays that meet a link's box; end at the last link exit
             o_box, inv_d, t_start = o_box[:, hit], inv_d[:, hit], self._start[ray]
             end = np.full(len(ray), -np.inf)
+            entry = np.full(len(ray), np.inf)
             for k in range(boxes.part_lo.shape[-2]):
                 if per_ray:
                     lo, hi = per_ray(boxes.part_lo[:, k]), per_ray(boxes.part_hi[:, k])
                 else:
                     lo, hi = boxes.part_lo[k], boxes.part_hi[k]
                 t_in, t_out = slab_intersection(o_box, inv_d, lo, hi, t_start, t_exit)
-                end = np.where((t_in < t_out) & (t_out > end), t_out, end)
+                meets = t_in < t_out
+                end = np.where(meets & (t_out > end), t_out, end)
+                entry = np.where(meets & (t_in < entry), t_in, entry)
             hit = np.flatnonzero(end > -np.inf)
-            pair, ray, t_exit = pair[hit], ray[hit], end[hit]
+            pair, ray, t_enter, t_exit = pair[hit], ray[hit], entry[hit], end[hit]
         key = ii[pair] * self.rays_per_scan + ray
         order = np.argsort(key, kind="stable")
-        key, t_exit = key[order], t_exit[order]
+        key, t_enter, t_exit = key[order], t_enter[order], t_exit[order]
         first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key[:0]
         end = np.maximum.reduceat(t_exit, first) if len(first) else t_exit[:0]
+        entry = np.minimum.reduceat(t_enter, first) if len(first) else t_enter[:0]
         key = key[first]
         ray = key % self.rays_per_scan
-        return key // self.rays_per_scan, ray, self._start[ray], end
+        return key // self.rays_per_scan, ray, self._start[ray], end, entry
+
+    def trim_to_kept(self, owner, ray, start_m, end_m, entry_m, noise=None, keep=None):
+        """Shorten culled segments to where a return can pass the height filter; drop the rest.
+
+        A return at true range ``r`` along a ray of elevation ``el < 0`` is reported at height
+        ``height_m + sin(el) (r + noise)`` and removed below ``ground_filter_m``, i.e. beyond
+        ``r_keep = (height_m - ground_filter_m) / sin(-el) - noise``. Whatever a ray meets first
+        beyond ``r_keep`` is removed, so its segment may end there (Bullet's hit along a ray does
+        not move when only the end does); a ray that enters no box before ``r_keep``
+        (``entry_m``, from :meth:`segments_with_entry`), or whose return dropout removes (``keep``
+        False), is not cast. ``noise (M,)`` m and ``keep (M,)`` are the per-ray draws of
+        :meth:`scan` (None: noise off, no dropout). Returns the kept ``owner, ray, start_m, end_m``.
+        """
+        c = self.config
+        sin_el = self._dir_body[ray, 2]
+        with np.errstate(divide="ignore"):
+            r_keep = np.where(
+                sin_el < 0, (c.height_m - c.ground_filter_m) / np.maximum(-sin_el, 0.0), np.inf
+            )
+        if noise is not None:
+            r_keep = r_keep - noise
+        end = np.minimum(end_m, r_keep)
+        cast = (end > start_m) & (entry_m < end)
+        if keep is not None:
+            cast &= keep
+        return owner[cast], ray[cast], start_m[cast], end[cast]
 
     # ---- casting ------------------------------------------------------------------------
     def endpoints(self, positions, headings, owner, ray, start_m, end_m):
@@ -322,7 +359,17 @@ class Lidar:
             else None
         )
         keep = rng.random((n, self.rays_per_scan)) >= c.dropout if c.dropout > 0 else None
-        owner, ray, s0, s1 = self.segments(positions, headings, boxes)
+        owner, ray, s0, s1, entry = self.segments_with_entry(positions, headings, boxes)
+        if c.culling:
+            owner, ray, s0, s1 = self.trim_to_kept(
+                owner,
+                ray,
+                s0,
+                s1,
+                entry,
+                None if noise is None else noise[owner, ray],
+                None if keep is None else keep[owner, ray],
+            )
         if len(ray) == 0:
             return np.zeros((0, 3)), owner
         ids, frac = self._cast(client, *self.endpoints(positions, headings, owner, ray, s0, s1))
