@@ -255,10 +255,24 @@ def test_in_map_by_hand():
     )
 
 
+def inside_shape(shape, q, tol=1e-12):
+    """Whether base-frame point ``q (3,)`` lies in a ``sim.link_shapes`` shape (by hand)."""
+    kind, centre, par = shape
+    r = np.asarray(q) - np.asarray(centre)
+    if kind == "box":
+        return bool(np.all(np.abs(r) <= np.asarray(par) + tol))
+    if kind == "sphere":
+        return bool(np.linalg.norm(r) <= par + tol)
+    axis, radius, half, _ = par
+    radial = np.hypot(*[r[a] for a in range(3) if a != axis])
+    return bool(radial <= radius + tol and abs(r[axis]) <= half + tol)
+
+
 @pytest.mark.parametrize("landmark", ["robot", "beacon"])
 def test_every_robot_return_lies_inside_its_links_culling_box(landmark, rng):
     """The property culling rests on, checked on the full scan: each ray that hits a robot hits it
-    at a point inside the box of the link it hit (wheels turned, robots driven for 2 s)."""
+    at a point inside the box of the link it hit and inside that link's outer shape (wheels
+    turned, robots driven for 2 s)."""
     import pybullet as p
 
     hits = 0
@@ -288,6 +302,8 @@ def test_every_robot_return_lies_inside_its_links_culling_box(landmark, rng):
                     j = index[body]
                     q = boxes.rotations[j].T @ (np.array(xyz) - boxes.centres[j])
                     assert np.all(lo[j, link + 1] <= q) and np.all(q <= hi[j, link + 1]), (j, link)
+                    if boxes.outer[link + 1] is not None:
+                        assert inside_shape(boxes.outer[link + 1], q), (j, link, q)
                     hits += 1
         finally:
             world.close()
@@ -332,3 +348,103 @@ def test_height_filter_trim_casts_fewer_rays_and_keeps_the_full_scan(noise, drop
         finally:
             world.close()
     assert trimmed > 100
+
+
+def driven_world(rng, n, landmark="robot", tilt=False):
+    """A crowded team driven with random wheel speeds for 2 s (wheels turned), optionally with
+    two robots tilted and lifted (then one physics step, so that their links follow)."""
+    import pybullet as p
+
+    pos, head = random_scene(rng, n)
+    world = World(landmark_body=landmark)
+    world.build(pos * 0.5, head, rng.random(n) < 0.3)
+    for _ in range(40):
+        world.set_wheel_speeds(rng.uniform(-0.8, 0.8, (n, 2)))
+        world.step()
+    if tilt:
+        for body in world.robots[:2]:
+            xyz, _ = p.getBasePositionAndOrientation(body, physicsClientId=world.client)
+            rpy = rng.uniform(-0.4, 0.4, 3)
+            p.resetBasePositionAndOrientation(
+                body,
+                [xyz[0], xyz[1], 0.2],
+                p.getQuaternionFromEuler(rpy),
+                physicsClientId=world.client,
+            )
+        p.stepSimulation(physicsClientId=world.client)  # links follow their reset base
+    return world
+
+
+@pytest.mark.parametrize("landmark,tilt", [("robot", False), ("beacon", False), ("robot", True)])
+def test_rays_through_an_inner_shape_hit_between_entry_and_inner_entry(landmark, tilt, rng):
+    """The property redundant-ray skipping rests on, checked against the full scan's own rays:
+    a ray that enters an inner shape (``sure_m``) before its segment ends hits a robot at a range
+    in ``[entry_m, sure_m]``."""
+    import pybullet as p
+
+    checked = 0
+    for n in (4, 9):
+        world = driven_world(rng, n, landmark, tilt)
+        try:
+            pos, head = world.poses()
+            lidar = Lidar(LidarConfig(noise_std_m=0.0))
+            owner, ray, s0, s1, entry, sure = lidar.segments_with_bounds(
+                pos, head, world.body_boxes()
+            )
+            sure_hit = sure < s1
+            owner, ray, entry, sure = (
+                owner[sure_hit],
+                ray[sure_hit],
+                entry[sure_hit],
+                sure[sure_hit],
+            )
+            # the same rays as the full scan casts them: from min_range_m to range_m
+            start, end = lidar._start[ray], lidar._end[ray]
+            a, b = lidar.endpoints(pos, head, owner, ray, start, end)
+            for k in range(0, len(a), MAX_RAYS_PER_BATCH):
+                batch = slice(k, k + MAX_RAYS_PER_BATCH)
+                res = p.rayTestBatch(a[batch], b[batch], physicsClientId=world.client)
+                body = np.array([r[0] for r in res])
+                r_m = start[batch] + np.array([r[2] for r in res]) * (end[batch] - start[batch])
+                assert np.all((body >= 0) & (body != world.ground))
+                assert np.all(r_m >= entry[batch] - 1e-9) and np.all(r_m <= sure[batch] + 1e-9)
+            checked += len(a)
+        finally:
+            world.close()
+    assert checked > 1000
+
+
+@pytest.mark.parametrize("noise,dropout", [(0.0, 0.0), (0.03, 0.0), (0.03, 0.3)])
+def test_redundant_rays_are_skipped_and_maps_equal_the_full_scan(noise, dropout, rng):
+    """Skipping rays whose return can only mark marked cells leaves every map equal to the full
+    scan's (and to culling without skipping), and casts fewer rays than the culled segments."""
+    segments = cast = 0
+    for k in range(4):
+        world = driven_world(rng, 9, tilt=k == 3)
+        try:
+            pos, head = world.poses()
+            maps = {}
+            for name, cfg in (
+                ("full", dict(culling=False)),
+                ("culled", dict(skip_redundant=False)),
+                ("skip", dict()),
+            ):
+                lidar = Lidar(LidarConfig(noise_std_m=noise, dropout=dropout, **cfg))
+                maps[name] = lidar.occupancy_maps(
+                    world.client,
+                    pos,
+                    head,
+                    np.random.default_rng(k),
+                    world.ground,
+                    world.body_boxes(),
+                )
+            assert maps["full"].sum() > 100
+            assert np.array_equal(maps["skip"], maps["full"])
+            assert np.array_equal(maps["culled"], maps["full"])
+            counts = lidar.last_counts
+            assert counts["missed_cells"] == 0
+            segments += counts["segments"]
+            cast += counts["pass1"] + counts["pass2"]
+        finally:
+            world.close()
+    assert cast < 0.6 * segments

@@ -6,8 +6,12 @@ footprint, so a robot never sees itself. Culling is exact: it casts only the ray
 through the bounding box of one of another robot's links (chassis, wheels, caster, sensor)
 before meeting the ground plane, each ending at its last box exit; every other ray, and every
 ray beyond that point, can only hit the ground (removed by the height filter) or nothing, so
-the maps equal the full scan's. Noise and dropout are drawn for every ray of the full scan, so
-culling does not change the random stream either.
+the maps equal the full scan's. Segments are also cut where their return would fall below the
+height filter, and a ray that surely hits within a known short stretch (it passes through a
+shape inside a link, :mod:`bulletform.sim.link_shapes`) is not cast when every map cell that
+stretch can mark is already marked by a cast ray (:meth:`Lidar.occupancy_maps`). Noise and
+dropout are drawn for every ray of the full scan, so culling does not change the random stream
+either.
 """
 
 from __future__ import annotations
@@ -18,9 +22,11 @@ import numpy as np
 import pybullet as p
 
 from bulletform.constants import FOOTPRINT_RADIUS_M, LIDAR_HEIGHT_M, ROBOT_TOP_M
-from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, occupancy_maps
+from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, cell_indices, occupancy_maps
+from bulletform.sim.link_shapes import inner_entry, shape_interval
 
 MAX_RAYS_PER_BATCH = 16383  # rayTestBatch loses/mangles results at 16384
+SURE_PAST_M = 1e-3  # how far a ray that surely hits by sure_m is cast beyond it
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,7 @@ class LidarConfig:
     ground_filter_m: float = 0.05  # returns below this height are ground and removed
     culling: bool = True  # cast only rays that can hit another robot (exact)
     num_threads: int = 0  # rayTestBatch threads (0 = all cores)
+    skip_redundant: bool = True  # with culling: skip rays that can only mark marked cells (exact)
 
     def __post_init__(self):
         if self.n_rings < 1 or self.azimuth_resolution_deg <= 0 or self.range_m <= self.min_range_m:
@@ -72,7 +79,9 @@ class BodyBoxes:
 
     ``part_lo, part_hi (K, 3)`` (or ``(N, K, 3)``): optional tighter boxes, one per collision shape
     (link), in the same body frame and inside ``lo..hi``; a ray that misses all of them cannot hit
-    the robot.
+    the robot. ``inner``, ``outer``: optional, per part, a shape that every ray through it surely
+    hits, and one outside which no ray hits it (:mod:`bulletform.sim.link_shapes`), shared by all
+    robots.
     """
 
     centres: np.ndarray
@@ -81,6 +90,8 @@ class BodyBoxes:
     hi: np.ndarray
     part_lo: np.ndarray | None = None
     part_hi: np.ndarray | None = None
+    inner: tuple | None = None  # per part: its inner shape (sim.link_shapes) or None
+    outer: tuple | None = None  # per part: its outer shape (sim.link_shapes) or None
 
     @property
     def per_robot(self) -> bool:
@@ -152,19 +163,22 @@ class Lidar:
             [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1
         )
         self._az = az
+        self._dir_body_t = np.ascontiguousarray(self._dir_body.T)  # (3, R), for gathers by ray
         self._start = c.min_range_m / np.cos(el)
         self._end = np.full_like(el, c.range_m)
         # where a ray meets the ground plane z = 0, if before range_m
         with np.errstate(divide="ignore"):
             ground = np.where(el < 0, c.height_m / np.sin(-el), np.inf)
         self._ground_end = np.minimum(self._end, ground)
+        self.last_counts: dict[str, int] = {}  # rays per pass of the last skipping map build
 
     # ---- which rays to cast -------------------------------------------------------------
     def _pair_rectangles(self, positions: np.ndarray, headings: np.ndarray, boxes: BodyBoxes):
         """Ring x azimuth index rectangles that can reach another robot's box.
 
-        Each box is bounded by an upright cylinder around its corners (so tilted or lifted
-        robots are covered). Returns arrays over (observer i, target j) pairs:
+        Azimuths span the bearings of the box's corners, rings the heights of an upright cylinder
+        around them (so tilted or lifted robots are covered). Returns arrays over (observer i,
+        target j) pairs:
         ``i, j, ring_lo, n_rings, az_lo, n_az``.
         """
         c = self.config
@@ -180,11 +194,15 @@ class Lidar:
         dist = np.linalg.norm(diff, axis=-1)
         ii, jj = np.nonzero((dist - radius[None] <= c.range_m) & ~np.eye(n, dtype=bool))
         d, rb = dist[ii, jj], radius[jj]
-        bearing = np.arctan2(diff[ii, jj, 1], diff[ii, jj, 0]) - headings[ii]
+        world_bearing = np.arctan2(diff[ii, jj, 1], diff[ii, jj, 0])
+        bearing = world_bearing - headings[ii]
         inside = d <= rb  # the sensor is inside the bounding cylinder: every ray may hit
-        half = np.arcsin(np.minimum(rb / np.maximum(d, 1e-9), 1.0))
-        az_lo = np.floor((bearing - half) / res).astype(np.int64)
-        n_az = np.ceil((bearing + half) / res).astype(np.int64) - az_lo + 1
+        # outside it, the box's footprint spans the bearings of its corners (within +-90 deg)
+        rel = corners[jj, :, :2] - positions[ii, None, :]  # (P, 8, 2)
+        off = np.arctan2(rel[..., 1], rel[..., 0]) - world_bearing[:, None]
+        off = (off + np.pi) % (2 * np.pi) - np.pi
+        az_lo = np.floor((bearing + off.min(axis=1)) / res).astype(np.int64)
+        n_az = np.ceil((bearing + off.max(axis=1)) / res).astype(np.int64) - az_lo + 1
         near, far = np.maximum(d - rb, 1e-3), d + rb
         lo, hi = z_lo[jj] - h0, z_hi[jj] - h0  # heights relative to the sensor
         tan_lo = lo / np.where(lo < 0, near, far)
@@ -217,10 +235,20 @@ class Lidar:
     def segments_with_entry(self, positions, headings, boxes: BodyBoxes | None = None):
         """``owner, ray, start_m, end_m, entry_m``: the segments and their first box entry (m).
 
+        :meth:`segments_with_bounds` also gives where each surely hits.
+        """
+        return self.segments_with_bounds(positions, headings, boxes)[:5]
+
+    def segments_with_bounds(self, positions, headings, boxes: BodyBoxes | None = None):
+        """``owner, ray, start_m, end_m, entry_m, sure_m``: the segments, their first link entry
+        and their first entry into an inner shape (``boxes.inner``; ``inf`` where none, or
+        without inner shapes). A ray with ``sure_m < end_m`` hits a robot in ``[entry_m, sure_m]``.
+
         Full scan (culling off): every ray from ``min_range_m`` to ``range_m``. Culling keeps only
         the rays that pass through another robot's oriented bounding box before they reach the
-        ground plane and, when ``boxes`` has per-link boxes, through one of those; it ends each
-        at its last box exit (or the ground): beyond that a ray can meet nothing but the ground
+        ground plane and, when ``boxes`` has per-link boxes, through one of those (and through
+        the link's outer shape, where ``boxes.outer`` gives one); it ends each at its last link
+        exit (or the ground): beyond that a ray can meet nothing but the ground
         (whose returns are removed) or empty space, so the returned points are those of the full
         scan. The start stays at ``min_range_m``: Bullet's
         ray-vs-convex result moves by up to centimetres when the start moves, but by < 1e-12 m
@@ -231,7 +259,8 @@ class Lidar:
         if not c.culling:
             owner = np.repeat(np.arange(n), self.rays_per_scan)
             ray = np.tile(np.arange(self.rays_per_scan), n)
-            return owner, ray, self._start[ray], self._end[ray], self._start[ray]
+            start = self._start[ray]
+            return owner, ray, start, self._end[ray], start, np.full(len(ray), np.inf)
         if boxes is None:
             boxes = BodyBoxes.cylinders(positions, self.body_radius_m, self.body_top_m)
         ii, jj, *rect = self._pair_rectangles(positions, headings, boxes)
@@ -245,8 +274,13 @@ class Lidar:
         origin = np.column_stack([positions[ii], np.full(len(ii), c.height_m)])
         ol = np.einsum("kab,kb->ka", rot_t, origin - boxes.centres[jj])
         # ray directions and origins in the target's box frame
-        inv_d = inverse_direction(np.einsum("kab,kb->ak", m[pair], self._dir_body[ray]))
-        o_box = np.ascontiguousarray(ol[pair].T)  # (3, M)
+        mp = m.reshape(-1, 9).T[:, pair]  # (9, M): row-major 3 x 3 per ray
+        db = self._dir_body_t[:, ray]  # (3, M)
+        d_box = np.stack(
+            [mp[3 * a] * db[0] + mp[3 * a + 1] * db[1] + mp[3 * a + 2] * db[2] for a in range(3)]
+        )
+        inv_d = inverse_direction(d_box)
+        o_box = ol.T[:, pair]  # (3, M)
         # per-ray box bounds (3, M) when the robots' shapes differ, else the shared (3,)
         per_ray = (lambda a: np.ascontiguousarray(a[jj[pair]].T)) if boxes.per_robot else None
         t_enter, t_exit = slab_intersection(
@@ -259,8 +293,10 @@ class Lidar:
         )
         hit = np.flatnonzero(t_enter < t_exit)
         pair, ray, t_enter, t_exit = pair[hit], ray[hit], t_enter[hit], t_exit[hit]
+        sure = np.full(len(ray), np.inf)
         if boxes.part_lo is not None:  # keep rays that meet a link's box; end at the last link exit
             o_box, inv_d, t_start = o_box[:, hit], inv_d[:, hit], self._start[ray]
+            d_box = d_box[:, hit]
             end = np.full(len(ray), -np.inf)
             entry = np.full(len(ray), np.inf)
             for k in range(boxes.part_lo.shape[-2]):
@@ -268,21 +304,45 @@ class Lidar:
                     lo, hi = per_ray(boxes.part_lo[:, k]), per_ray(boxes.part_hi[:, k])
                 else:
                     lo, hi = boxes.part_lo[k], boxes.part_hi[k]
+                outer = None if boxes.outer is None else boxes.outer[k]
+                if outer is not None and outer[0] == "box":  # the outer box is inside the link box
+                    lo = np.asarray(outer[1]) - np.asarray(outer[2])
+                    hi = np.asarray(outer[1]) + np.asarray(outer[2])
+                    outer = None
                 t_in, t_out = slab_intersection(o_box, inv_d, lo, hi, t_start, t_exit)
                 meets = t_in < t_out
+                if outer is not None:
+                    # within the box, only the link's outer shape can be hit
+                    m = np.flatnonzero(meets)
+                    t_in[m], t_out[m] = shape_interval(
+                        outer, o_box[:, m], d_box[:, m], inv_d[:, m], t_in[m], t_out[m]
+                    )
+                    meets[m] = t_in[m] < t_out[m]
                 end = np.where(meets & (t_out > end), t_out, end)
                 entry = np.where(meets & (t_in < entry), t_in, entry)
+                if boxes.inner is not None and boxes.inner[k] is not None:
+                    # a ray that starts in the link's outer shape may start in it: never sure
+                    m = np.flatnonzero(meets & (t_in > t_start))
+                    e = inner_entry(
+                        boxes.inner[k], o_box[:, m], d_box[:, m], inv_d[:, m], t_start[m], t_exit[m]
+                    )
+                    sure[m] = np.minimum(sure[m], e)
             hit = np.flatnonzero(end > -np.inf)
             pair, ray, t_enter, t_exit = pair[hit], ray[hit], entry[hit], end[hit]
+            sure = sure[hit]
         key = ii[pair] * self.rays_per_scan + ray
         order = np.argsort(key, kind="stable")
-        key, t_enter, t_exit = key[order], t_enter[order], t_exit[order]
+        key, t_enter, t_exit, sure = key[order], t_enter[order], t_exit[order], sure[order]
         first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key[:0]
-        end = np.maximum.reduceat(t_exit, first) if len(first) else t_exit[:0]
-        entry = np.minimum.reduceat(t_enter, first) if len(first) else t_enter[:0]
+        reduce = lambda op, a: op.reduceat(a, first) if len(first) else a[:0]  # noqa: E731
+        end, entry, sure = (
+            reduce(np.maximum, t_exit),
+            reduce(np.minimum, t_enter),
+            reduce(np.minimum, sure),
+        )
         key = key[first]
         ray = key % self.rays_per_scan
-        return key // self.rays_per_scan, ray, self._start[ray], end, entry
+        return key // self.rays_per_scan, ray, self._start[ray], end, entry, sure
 
     def trim_to_kept(self, owner, ray, start_m, end_m, entry_m, noise=None, keep=None):
         """Shorten culled segments to where a return can pass the height filter; drop the rest.
@@ -296,6 +356,11 @@ class Lidar:
         False), is not cast. ``noise (M,)`` m and ``keep (M,)`` are the per-ray draws of
         :meth:`scan` (None: noise off, no dropout). Returns the kept ``owner, ray, start_m, end_m``.
         """
+        cast, end = self._kept(ray, start_m, end_m, entry_m, noise, keep)
+        return owner[cast], ray[cast], start_m[cast], end[cast]
+
+    def _kept(self, ray, start_m, end_m, entry_m, noise, keep):
+        """:meth:`trim_to_kept`'s mask of rays to cast and their trimmed ends (all M rays)."""
         c = self.config
         sin_el = self._dir_body[ray, 2]
         with np.errstate(divide="ignore"):
@@ -308,7 +373,7 @@ class Lidar:
         cast = (end > start_m) & (entry_m < end)
         if keep is not None:
             cast &= keep
-        return owner[cast], ray[cast], start_m[cast], end[cast]
+        return cast, end
 
     # ---- casting ------------------------------------------------------------------------
     def endpoints(self, positions, headings, owner, ray, start_m, end_m):
@@ -336,6 +401,32 @@ class Lidar:
             frac[a:b] = [r[2] for r in res]
         return ids, frac
 
+    def _draws(self, rng: np.random.Generator, n: int):
+        """Range noise ``(n, rays_per_scan)`` m (None when off) and dropout keep mask (None when off),
+        drawn for every ray of the full scan."""
+        c = self.config
+        noise = None
+        if c.noise_std_m > 0:
+            noise = rng.standard_normal((n, self.rays_per_scan))
+            noise *= c.noise_std_m
+        keep = rng.random((n, self.rays_per_scan)) >= c.dropout if c.dropout > 0 else None
+        return noise, keep
+
+    def _returns(self, client, positions, headings, owner, ray, s0, s1, noise, keep, ground_id):
+        """Cast segments; body-frame return points ``(M, 3)``, their owner and ``bool (M,)`` which
+        rays returned (robot hit, kept by dropout and the height filter)."""
+        ids, frac = self._cast(client, *self.endpoints(positions, headings, owner, ray, s0, s1))
+        hit = (ids >= 0) & (ids != ground_id)
+        if keep is not None:
+            hit &= keep[owner, ray]
+        rng_m = s0 + frac * (s1 - s0)
+        if noise is not None:
+            rng_m = rng_m + noise[owner, ray]
+        pts = self._dir_body[ray] * rng_m[:, None]  # body frame: the body-frame direction
+        pts[:, 2] += self.config.height_m
+        hit &= pts[:, 2] >= self.config.ground_filter_m
+        return pts, hit
+
     def scan(
         self,
         client: int,
@@ -352,13 +443,7 @@ class Lidar:
         points below ``ground_filter_m`` are removed.
         """
         c = self.config
-        n = len(positions)
-        noise = (
-            rng.standard_normal((n, self.rays_per_scan)) * c.noise_std_m
-            if c.noise_std_m > 0
-            else None
-        )
-        keep = rng.random((n, self.rays_per_scan)) >= c.dropout if c.dropout > 0 else None
+        noise, keep = self._draws(rng, len(positions))
         owner, ray, s0, s1, entry = self.segments_with_entry(positions, headings, boxes)
         if c.culling:
             owner, ray, s0, s1 = self.trim_to_kept(
@@ -372,23 +457,107 @@ class Lidar:
             )
         if len(ray) == 0:
             return np.zeros((0, 3)), owner
-        ids, frac = self._cast(client, *self.endpoints(positions, headings, owner, ray, s0, s1))
-        db = self._dir_body[ray]
-        hit = (ids >= 0) & (ids != ground_id)
-        if keep is not None:
-            hit &= keep[owner, ray]
-        rng_m = s0 + frac * (s1 - s0)
-        if noise is not None:
-            rng_m = rng_m + noise[owner, ray]
-        # body frame: rotate back by -heading -> just use the body-frame direction
-        pts = db * rng_m[:, None]
-        pts[:, 2] += c.height_m
-        hit &= pts[:, 2] >= c.ground_filter_m
+        pts, hit = self._returns(
+            client, positions, headings, owner, ray, s0, s1, noise, keep, ground_id
+        )
         return pts[hit], owner[hit]
 
     def occupancy_maps(
         self, client, positions, headings, rng, ground_id: int = 0, boxes: BodyBoxes | None = None
     ) -> np.ndarray:
-        """``uint8 (N, 100, 100)`` egocentric maps, each from that robot's own returns only."""
+        """``uint8 (N, 100, 100)`` egocentric maps, each from that robot's own returns only.
+
+        With culling, ``skip_redundant`` and inner shapes in ``boxes``, rays whose return can
+        only mark cells that cast rays already marked (or fall outside the map) are not cast
+        (:meth:`_redundant_maps`); the maps equal the full scan's.
+        """
+        n = len(positions)
+        if boxes is not None and boxes.inner is not None and self.config.culling:
+            if self.config.skip_redundant:
+                return self._redundant_maps(client, positions, headings, rng, ground_id, boxes)
         pts, owner = self.scan(client, positions, headings, rng, ground_id, boxes)
-        return occupancy_maps(pts[:, :2], owner, len(positions), MAP_SIZE, RESOLUTION_M)
+        return occupancy_maps(pts[:, :2], owner, n, MAP_SIZE, RESOLUTION_M)
+
+    def _redundant_maps(self, client, positions, headings, rng, ground_id, boxes):
+        """Maps from the culled, height-trimmed segments, casting in two passes.
+
+        A ray with ``sure_m < end`` (:meth:`segments_with_bounds`) returns a point at a range in
+        ``[entry_m, sure_m] + noise``: a short segment whose cells are known before casting.
+        Pass 1 casts every other ray and, of the rays whose segment lies in one map cell, one per
+        (robot, cell); pass 2 casts the rest of a cell's rays if its representative did not mark
+        it, and the rays whose segment spans cells not all marked after pass 1. Rays whose segment
+        lies outside the map are not cast, and a known ray ends ``SURE_PAST_M`` beyond ``sure_m``
+        (Bullet tests every link box a ray passes, so shorter rays cost less).
+        ``self.last_counts`` says how many rays went where.
+        """
+        n = len(positions)
+        noise, keep = self._draws(rng, n)
+        owner, ray, s0, s1, entry, sure = self.segments_with_bounds(positions, headings, boxes)
+        nz = None if noise is None else noise[owner, ray]
+        cast, end = self._kept(ray, s0, s1, entry, nz, None if keep is None else keep[owner, ray])
+        owner, ray, s0, end, entry, sure = (a[cast] for a in (owner, ray, s0, end, entry, sure))
+        nz = np.zeros(len(ray)) if nz is None else nz[cast]
+        known = sure < end  # the first hit is a robot at [entry, sure], inside the segment
+        hit_end = np.minimum(sure, end)
+        db = self._dir_body[ray, :2]
+        i0, j0, _ = cell_indices(db * (entry + nz)[:, None])
+        i1, j1, _ = cell_indices(db * (hit_end + nz)[:, None])
+        # a known ray need not go past its hit: 1 mm beyond sure_m (Bullet's hit does not move)
+        end = np.where(known, np.minimum(end, hit_end + SURE_PAST_M), end)
+        ilo, ihi, jlo, jhi = (
+            np.minimum(i0, i1),
+            np.maximum(i0, i1),
+            np.minimum(j0, j1),
+            np.maximum(j0, j1),
+        )
+        outside = (ihi < 0) | (ilo >= MAP_SIZE) | (jhi < 0) | (jlo >= MAP_SIZE)
+        one_cell = known & (ilo == ihi) & (jlo == jhi) & ~outside
+        spans = known & ~one_cell & ~outside
+        cell_key = (owner * MAP_SIZE + ilo) * MAP_SIZE + jlo
+        rep = np.unique(np.where(one_cell, cell_key, -1), return_index=True)[1]
+        rep = rep[one_cell[rep]]  # one ray per (robot, cell)
+        first = ~known
+        first[rep] = True
+        maps = np.zeros((n, MAP_SIZE, MAP_SIZE), dtype=np.uint8)
+
+        def cast_into(sel):
+            sel = np.flatnonzero(sel)
+            if len(sel):
+                pts, hit = self._returns(
+                    client,
+                    positions,
+                    headings,
+                    owner[sel],
+                    ray[sel],
+                    s0[sel],
+                    end[sel],
+                    noise,
+                    keep,
+                    ground_id,
+                )
+                i, j, inside = cell_indices(pts[hit, :2])
+                maps[owner[sel][hit][inside], i[inside], j[inside]] = 1
+            return len(sel)
+
+        n1 = cast_into(first)
+        # a cell's representative missed it (never expected): cast the rest of its group
+        missed = (
+            one_cell
+            & ~first
+            & (maps[owner, ilo.clip(0, MAP_SIZE - 1), jlo.clip(0, MAP_SIZE - 1)] == 0)
+        )
+        # a segment over several cells is redundant when all its in-map cells are marked
+        need = missed | (spans & ((ihi - ilo > 1) | (jhi - jlo > 1)))
+        for ci, cj in ((ilo, jlo), (ilo, jhi), (ihi, jlo), (ihi, jhi)):
+            inside = (ci >= 0) & (ci < MAP_SIZE) & (cj >= 0) & (cj < MAP_SIZE)
+            marked = maps[owner, ci.clip(0, MAP_SIZE - 1), cj.clip(0, MAP_SIZE - 1)] == 1
+            need |= spans & inside & ~marked
+        n2 = cast_into(need)
+        self.last_counts = {
+            "segments": int(len(ray)),
+            "pass1": n1,
+            "pass2": n2,
+            "representatives": int(len(rep)),
+            "missed_cells": int(missed.sum()),
+        }
+        return maps

@@ -14,6 +14,7 @@ import numpy as np
 import pybullet as p
 
 from bulletform.constants import WHEEL_RADIUS_M
+from bulletform.sim.link_shapes import P3DX_INNER, P3DX_OUTER
 
 URDF_DIR = Path(__file__).resolve().parent.parent / "data" / "urdf"
 ROBOT_URDF = URDF_DIR / "p3dx.urdf"
@@ -161,7 +162,10 @@ class World:
             xyz, q = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
             centres[k] = xyz
             rot[k] = np.reshape(p.getMatrixFromQuaternion(q), (3, 3))
-        return BodyBoxes(centres, rot, *self._shape_boxes())
+        lo, hi, part_lo, part_hi = self._shape_boxes()
+        parts = part_lo.shape[-2]  # P3-DX links first in every body: their inner shapes apply
+        inner, outer = ((shapes + (None,) * parts)[:parts] for shapes in (P3DX_INNER, P3DX_OUTER))
+        return BodyBoxes(centres, rot, lo, hi, part_lo, part_hi, inner, outer)
 
     def _shape_boxes(self):
         """``lo, hi, part_lo, part_hi`` of the robots' shapes: shared when all robots have one shape,
