@@ -46,25 +46,18 @@ def bench_lidar(reps: int) -> dict:
         pos, head = env.world.poses()
         lidar, client = env.lidar, env.world.client
         rng = np.random.default_rng(0)
-        pipeline = _median_time(
-            lambda: lidar.occupancy_maps(
-                client, pos, head, rng, env.world.ground, env.world.body_boxes()
-            ),
-            reps,
-        )
         boxes = env.world.body_boxes()
         *seg, entry = lidar.segments_with_entry(pos, head, boxes)
         one_box = lidar.segments(pos, head, replace(boxes, part_lo=None, part_hi=None))
-        # what the pipeline casts: the link-box segments, trimmed by the height filter (noise on)
+        # what culling without skipping casts: the link-box segments, height-trimmed (noise on)
         noise = rng.standard_normal((9, lidar.rays_per_scan)) * lidar.config.noise_std_m
         owner, cast, s0, s1 = lidar.trim_to_kept(*seg, entry, noise[seg[0], seg[1]])
-        # the floor of any exact culling: casting only the rays whose return is kept
+        # a reference: casting exactly the rays whose return is kept (the floor without skipping)
         a_, b_ = lidar.endpoints(pos, head, owner, cast, s0, s1)
         ids, frac = lidar._cast(client, a_, b_)
         z = a_[:, 2] + frac * (b_[:, 2] - a_[:, 2]) + lidar._dir_body[cast, 2] * noise[owner, cast]
         returns = (ids >= 0) & (ids != env.world.ground) & (z >= lidar.config.ground_filter_m)
         a_, b_ = a_[returns], b_[returns]
-        hits_only = _median_time(lambda: lidar._cast(client, a_, b_), reps)
         # bare full scan: the same 9 x 14400 rays, rayTestBatch only
         full = lidar.__class__(lidar.config.__class__(culling=False))
         a, b = full.endpoints(pos, head, *full.segments(pos, head))
@@ -78,18 +71,48 @@ def bench_lidar(reps: int) -> dict:
                     physicsClientId=client,
                 )
 
-        bare_t = _median_time(bare, max(2, reps // 2))
+        no_skip = lidar.__class__(replace(lidar.config, skip_redundant=False))
+
+        def maps_with(lid):
+            return lambda: lid.occupancy_maps(
+                client, pos, head, rng, env.world.ground, env.world.body_boxes()
+            )
+
+        runs = {
+            "skip": maps_with(lidar),
+            "no_skip": maps_with(no_skip),
+            "hits_only": lambda: lidar._cast(client, a_, b_),
+            "bare": bare,
+        }
+        times: dict[str, list[float]] = {k: [] for k in runs}
+        for fn in runs.values():
+            fn()  # warm-up
+        for _ in range(reps):  # interleaved, so that all see the same machine load
+            for name, fn in runs.items():
+                t = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t)
+        marked = int(maps_with(lidar)().sum())  # one more skipping build, for its counts
+        counts = dict(lidar.last_counts)
+        pipeline, pipeline_no_skip, hits_only, bare_t = (
+            float(np.median(times[k])) for k in ("skip", "no_skip", "hits_only", "bare")
+        )
         return {
             "scene": "N = 9 converged triangulation, default VLP-16 (16 x 900 rays)",
             "maps_per_s": 9 / pipeline,
             "full_scan_maps_per_s": 9 / bare_t,
             "speedup_vs_full_scan": bare_t / pipeline,
-            "rays_cast_per_step": int(len(cast)),
+            "speedup_without_redundant_skip": bare_t / pipeline_no_skip,
+            "rays_cast_per_step": counts["pass1"] + counts["pass2"],
+            "rays_cast_pass1": counts["pass1"],
+            "rays_cast_pass2": counts["pass2"],
+            "map_cells_marked": marked,
+            "rays_cast_without_redundant_skip": int(len(cast)),
             "rays_cast_before_height_trim": int(len(seg[1])),
             "rays_cast_one_box_per_robot": int(len(one_box[1])),
             "rays_returning_a_robot": int(returns.sum()),
             "returning_rays_only_ms": 1e3 * hits_only,
-            "speedup_bound_exact_culling": bare_t / hits_only,
+            "speedup_casting_returning_rays_only": bare_t / hits_only,
             "rays_full_scan": int(len(a)),
             "full_scan_rays_per_s": len(a) / bare_t,
         }
@@ -264,9 +287,14 @@ def main(argv=None) -> int:
             f"{L['rays_cast_per_step']} of {L['rays_full_scan']} rays",
         ),
         (
-            "bound for exact culling",
-            f"{L['speedup_bound_exact_culling']:.1f}x",
-            f"casting only the {L['rays_returning_a_robot']} rays whose robot return is kept",
+            "  without redundant-ray skip",
+            f"{L['speedup_without_redundant_skip']:.1f}x",
+            f"{L['rays_cast_without_redundant_skip']} rays; {L['map_cells_marked']} cells marked",
+        ),
+        (
+            "  casting only returning rays",
+            f"{L['speedup_casting_returning_rays_only']:.1f}x",
+            f"the {L['rays_returning_a_robot']} rays whose robot return is kept",
         ),
         *[
             (

@@ -13,14 +13,23 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     )
     res = json.loads(out.read_text())
     lidar = res["lidar"]
-    for key in ("maps_per_s", "speedup_vs_full_scan", "speedup_bound_exact_culling"):
+    for key in (
+        "maps_per_s",
+        "speedup_vs_full_scan",
+        "speedup_without_redundant_skip",
+        "speedup_casting_returning_rays_only",
+    ):
         assert lidar[key] > 0
-    # 9 robots x 16 rings x 900 azimuths; the culled sets are nested inside the full scan
+    # 9 robots x 16 rings x 900 azimuths; the culled sets are nested inside the full scan, and
+    # every marked cell was marked by a cast ray
     assert lidar["rays_full_scan"] == 9 * 16 * 900
+    assert lidar["rays_cast_per_step"] == lidar["rays_cast_pass1"] + lidar["rays_cast_pass2"]
+    assert 0 < lidar["map_cells_marked"] <= lidar["rays_cast_per_step"]
+    assert lidar["rays_cast_per_step"] <= lidar["rays_cast_without_redundant_skip"]
     assert (
         0
         < lidar["rays_returning_a_robot"]
-        <= lidar["rays_cast_per_step"]
+        <= lidar["rays_cast_without_redundant_skip"]
         <= lidar["rays_cast_before_height_trim"]
         <= lidar["rays_cast_one_box_per_robot"]
         < lidar["rays_full_scan"]
