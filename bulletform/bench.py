@@ -33,6 +33,8 @@ def _median_time(fn, reps: int, warmup: int = 1) -> float:
 
 
 def bench_lidar(reps: int) -> dict:
+    """LIDAR maps/s in a converged 9-robot scene against the bare full-scan ``rayTestBatch``;
+    ``make bench`` runs ``3 * --reps`` interleaved repetitions (they are short, the machine noisy)."""
     import pybullet as p
 
     from bulletform.envs import FormationEnv
@@ -263,7 +265,7 @@ def main(argv=None) -> int:
         }
     }
     for name, fn in (
-        ("lidar", lambda: bench_lidar(args.reps)),
+        ("lidar", lambda: bench_lidar(3 * args.reps)),
         ("env_step", lambda: bench_env_step(args.steps)),
         ("gabriel", lambda: bench_gabriel(args.reps)),
         ("policy", lambda: bench_policy(args.reps)),

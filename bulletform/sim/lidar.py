@@ -213,6 +213,7 @@ class Lidar:
         az_lo[inside], n_az[inside] = 0, self.n_azimuth
         ring_lo[inside], n_rings[inside] = 0, c.n_rings
         n_az = np.minimum(n_az, self.n_azimuth)
+        az_lo %= self.n_azimuth
         keep = n_rings > 0
         return ii[keep], jj[keep], ring_lo[keep], n_rings[keep], az_lo[keep], n_az[keep]
 
@@ -221,9 +222,10 @@ class Lidar:
         count = n_rings * n_az
         pair = np.repeat(np.arange(len(count)), count)
         q = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-        ring = ring_lo[pair] + q // n_az[pair]
-        az = (az_lo[pair] + q % n_az[pair]) % self.n_azimuth
-        return pair, ring * self.n_azimuth + az
+        dr, da = np.divmod(q, n_az[pair])
+        az = az_lo[pair] + da  # az_lo in [0, n_azimuth), so az < 2 n_azimuth: wrap once
+        az[az >= self.n_azimuth] -= self.n_azimuth
+        return pair, (ring_lo[pair] + dr) * self.n_azimuth + az
 
     def segments(self, positions, headings, boxes: BodyBoxes | None = None):
         """The ray segments to cast: ``owner, ray, start_m, end_m`` (distances along each ray).
