@@ -23,7 +23,12 @@ import pybullet as p
 
 from bulletform.constants import FOOTPRINT_RADIUS_M, LIDAR_HEIGHT_M, ROBOT_TOP_M
 from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, cell_indices, occupancy_maps
-from bulletform.sim.link_shapes import inner_entry, shape_interval
+from bulletform.sim.link_shapes import (  # noqa: F401 (re-exported)
+    inner_entry,
+    inverse_direction,
+    shape_interval,
+    slab_intersection,
+)
 
 MAX_RAYS_PER_BATCH = 16383  # rayTestBatch loses/mangles results at 16384
 SURE_PAST_M = 1e-3  # how far a ray that surely hits by sure_m is cast beyond it
@@ -116,29 +121,6 @@ class BodyBoxes:
             np.array([-radius_m, -radius_m, -0.01]),
             np.array([radius_m, radius_m, top_m]),
         )
-
-
-def inverse_direction(direction: np.ndarray) -> np.ndarray:
-    """``1 / direction`` with 0 replaced by 1e300, so a ray parallel to a slab gets +-inf-like bounds
-    (kept iff its origin lies between the slab's planes) instead of NaN."""
-    d = np.where(direction == 0, 1e-300, direction)
-    return 1.0 / d
-
-
-def slab_intersection(origin, inv_direction, lo, hi, t_min, t_max):
-    """Ray-box intersection by the slab method: where ``origin + t * direction`` (box frame) lies in
-    ``lo <= q <= hi`` (``(3,)``, or ``(3, M)`` one box per ray), clipped to ``[t_min, t_max]``.
-    ``origin, inv_direction (3, M)``, axis first
-    (contiguous rows are fast in numpy); ``inv_direction`` from :func:`inverse_direction` of unit
-    directions, so ``t`` is in metres. Returns ``t_enter, t_exit (M,)``; a ray meets the box iff
-    ``t_enter < t_exit``."""
-    t_enter, t_exit = t_min, t_max
-    for a in range(3):
-        t1 = (lo[a] - origin[a]) * inv_direction[a]
-        t2 = (hi[a] - origin[a]) * inv_direction[a]
-        t_enter = np.maximum(t_enter, np.minimum(t1, t2))
-        t_exit = np.minimum(t_exit, np.maximum(t1, t2))
-    return t_enter, t_exit
 
 
 class Lidar:
@@ -474,9 +456,9 @@ class Lidar:
         (:meth:`_redundant_maps`); the maps equal the full scan's.
         """
         n = len(positions)
-        if boxes is not None and boxes.inner is not None and self.config.culling:
-            if self.config.skip_redundant:
-                return self._redundant_maps(client, positions, headings, rng, ground_id, boxes)
+        c = self.config
+        if c.culling and c.skip_redundant and boxes is not None and boxes.inner is not None:
+            return self._redundant_maps(client, positions, headings, rng, ground_id, boxes)
         pts, owner = self.scan(client, positions, headings, rng, ground_id, boxes)
         return occupancy_maps(pts[:, :2], owner, n, MAP_SIZE, RESOLUTION_M)
 

@@ -7,7 +7,8 @@ entry. Dimensions come from ``data/urdf/p3dx.urdf`` and its meshes: Bullet's hit
 inside the nominal chassis box to 2 mm outside the nominal hulls (mesh margins), and the wheel
 and VLP-16 hulls are 32- and 24-gon prisms whose flat faces sit at ``r cos(pi / n)``; inner shapes
 are shrunk by ``SHRINK_M`` below that and outer ones grown by ``GROW_M``. ``tests/test_lidar.py``
-checks both properties on full scans of driven teams. Pure numpy; metres, base (COM) frame.
+checks both properties on full scans of driven teams. Also the ray-slab geometry the LIDAR's
+culling uses. Pure numpy; metres, base (COM) frame.
 """
 
 from __future__ import annotations
@@ -53,23 +54,37 @@ P3DX_INNER = tuple(_inner(s) for s in _NOMINAL)  # per link, in robot_link_bound
 P3DX_OUTER = tuple(_outer(s) for s in _NOMINAL)
 
 
-def _slab(offset, inv_d, half):
-    """Interval of ``t`` with ``|offset + t d| <= half``, given ``inv_d = 1 / d`` (1e300-like for
-    ``d == 0``: all or nothing by the sign of the bounds)."""
-    t1, t2 = (-half - offset) * inv_d, (half - offset) * inv_d
+def inverse_direction(direction: np.ndarray) -> np.ndarray:
+    """``1 / direction`` with 0 replaced by 1e300, so a ray parallel to a slab gets +-inf-like bounds
+    (kept iff its origin lies between the slab's planes) instead of NaN."""
+    d = np.where(direction == 0, 1e-300, direction)
+    return 1.0 / d
+
+
+def _axis_slab(origin, inv_d, lo, hi):
+    """Interval of ``t`` with ``lo <= origin + t d <= hi`` along one axis, given ``inv_d = 1 / d``."""
+    t1, t2 = (lo - origin) * inv_d, (hi - origin) * inv_d
     return np.minimum(t1, t2), np.maximum(t1, t2)
 
 
-def box_interval(origin, inv_direction, centre, half, t_min, t_max):
-    """Where rays ``origin + t direction`` (``(3, M)`` each, axis first; ``inv_direction`` is
-    ``1 / direction`` with zeros replaced by 1e-300, as ``sim.lidar.inverse_direction`` gives)
-    lie in the axis-aligned box ``centre +- half``, clipped to ``[t_min, t_max]``:
-    ``t_in, t_out (M,)``, empty when ``t_in >= t_out``."""
-    t_in, t_out = t_min, t_max
+def slab_intersection(origin, inv_direction, lo, hi, t_min, t_max):
+    """Ray-box intersection by the slab method: where ``origin + t * direction`` (box frame) lies in
+    ``lo <= q <= hi`` (``(3,)``, or ``(3, M)`` one box per ray), clipped to ``[t_min, t_max]``.
+    ``origin, inv_direction (3, M)``, axis first
+    (contiguous rows are fast in numpy); ``inv_direction`` from :func:`inverse_direction` of unit
+    directions, so ``t`` is in metres. Returns ``t_enter, t_exit (M,)``; a ray meets the box iff
+    ``t_enter < t_exit``."""
+    t_enter, t_exit = t_min, t_max
     for a in range(3):
-        lo, hi = _slab(origin[a] - centre[a], inv_direction[a], half[a])
-        t_in, t_out = np.maximum(t_in, lo), np.minimum(t_out, hi)
-    return t_in, t_out
+        t1, t2 = _axis_slab(origin[a], inv_direction[a], lo[a], hi[a])
+        t_enter, t_exit = np.maximum(t_enter, t1), np.minimum(t_exit, t2)
+    return t_enter, t_exit
+
+
+def box_interval(origin, inv_direction, centre, half, t_min, t_max):
+    """:func:`slab_intersection` for the axis-aligned box ``centre +- half``."""
+    c, h = np.asarray(centre), np.asarray(half)
+    return slab_intersection(origin, inv_direction, c - h, c + h, t_min, t_max)
 
 
 def _quadratic(a, b, c):
@@ -92,7 +107,8 @@ def cylinder_interval(origin, direction, inv_direction, centre, axis, radius, ha
     ou, ov = origin[u] - centre[u], origin[v] - centre[v]
     du, dv = direction[u], direction[v]
     lo, hi = _quadratic(du * du + dv * dv, ou * du + ov * dv, ou * ou + ov * ov - radius * radius)
-    s_lo, s_hi = _slab(origin[axis] - centre[axis], inv_direction[axis], half)
+    c = centre[axis]
+    s_lo, s_hi = _axis_slab(origin[axis], inv_direction[axis], c - half, c + half)
     return np.maximum(np.maximum(lo, s_lo), t_min), np.minimum(np.minimum(hi, s_hi), t_max)
 
 
