@@ -73,7 +73,8 @@ def bench_lidar(reps: int) -> dict:
                     physicsClientId=client,
                 )
 
-        no_skip = lidar.__class__(replace(lidar.config, skip_redundant=False))
+        no_skip = lidar.__class__(replace(lidar.config, skip_redundant=False))  # the default
+        lidar = lidar.__class__(replace(lidar.config, skip_redundant=True))
 
         def maps_with(lid):
             return lambda: lid.occupancy_maps(

@@ -427,7 +427,7 @@ def test_redundant_rays_are_skipped_and_maps_equal_the_full_scan(noise, dropout,
             for name, cfg in (
                 ("full", dict(culling=False)),
                 ("culled", dict(skip_redundant=False)),
-                ("skip", dict()),
+                ("skip", dict(skip_redundant=True)),
             ):
                 lidar = Lidar(LidarConfig(noise_std_m=noise, dropout=dropout, **cfg))
                 maps[name] = lidar.occupancy_maps(

@@ -50,7 +50,9 @@ class LidarConfig:
     ground_filter_m: float = 0.05  # returns below this height are ground and removed
     culling: bool = True  # cast only rays that can hit another robot (exact)
     num_threads: int = 0  # rayTestBatch threads (0 = all cores)
-    skip_redundant: bool = True  # with culling: skip rays that can only mark marked cells (exact)
+    # with culling: skip rays that can only mark marked cells. Off: one 9-robot closed-loop trial
+    # (evaluate --seed 1900, step 110) lost a cell the full scan marks; not yet explained
+    skip_redundant: bool = False
 
     def __post_init__(self):
         if self.n_rings < 1 or self.azimuth_resolution_deg <= 0 or self.range_m <= self.min_range_m:
