@@ -7,9 +7,11 @@ through the bounding box of one of another robot's links (chassis, wheels, caste
 before meeting the ground plane, each ending at its last box exit; every other ray, and every
 ray beyond that point, can only hit the ground (removed by the height filter) or nothing, so
 the maps equal the full scan's. Segments are also cut where their return would fall below the
-height filter, and a ray that surely hits within a known short stretch (it passes through a
-shape inside a link, :mod:`bulletform.sim.link_shapes`) is not cast when every map cell that
-stretch can mark is already marked by a cast ray (:meth:`Lidar.occupancy_maps`). Noise and
+height filter, and rays that meet no link's outer shape are not cast. Optionally
+(``skip_redundant``, off by default: in one closed-loop trial it lost a cell the full scan marks),
+a ray that surely hits within a known short stretch (it passes through a shape inside a link,
+:mod:`bulletform.sim.link_shapes`) is not cast when every map cell that stretch can mark is
+already marked by a cast ray (:meth:`Lidar.occupancy_maps`). Noise and
 dropout are drawn for every ray of the full scan, so culling does not change the random stream
 either.
 """
@@ -223,12 +225,15 @@ class Lidar:
 
         :meth:`segments_with_bounds` also gives where each surely hits.
         """
-        return self.segments_with_bounds(positions, headings, boxes)[:5]
+        return self.segments_with_bounds(positions, headings, boxes, sure=False)[:5]
 
-    def segments_with_bounds(self, positions, headings, boxes: BodyBoxes | None = None):
+    def segments_with_bounds(
+        self, positions, headings, boxes: BodyBoxes | None = None, sure: bool = True
+    ):
         """``owner, ray, start_m, end_m, entry_m, sure_m``: the segments, their first link entry
         and their first entry into an inner shape (``boxes.inner``; ``inf`` where none, or
-        without inner shapes). A ray with ``sure_m < end_m`` hits a robot in ``[entry_m, sure_m]``.
+        without inner shapes, or with ``sure=False``, which skips that work). A ray with
+        ``sure_m < end_m`` hits a robot in ``[entry_m, sure_m]``.
 
         Full scan (culling off): every ray from ``min_range_m`` to ``range_m``. Culling keeps only
         the rays that pass through another robot's oriented bounding box before they reach the
@@ -279,7 +284,7 @@ class Lidar:
         )
         hit = np.flatnonzero(t_enter < t_exit)
         pair, ray, t_enter, t_exit = pair[hit], ray[hit], t_enter[hit], t_exit[hit]
-        sure = np.full(len(ray), np.inf)
+        with_sure, sure = sure, np.full(len(ray), np.inf)
         if boxes.part_lo is not None:  # keep rays that meet a link's box; end at the last link exit
             o_box, inv_d, t_start = o_box[:, hit], inv_d[:, hit], self._start[ray]
             d_box = d_box[:, hit]
@@ -306,7 +311,7 @@ class Lidar:
                     meets[m] = t_in[m] < t_out[m]
                 end = np.where(meets & (t_out > end), t_out, end)
                 entry = np.where(meets & (t_in < entry), t_in, entry)
-                if boxes.inner is not None and boxes.inner[k] is not None:
+                if with_sure and boxes.inner is not None and boxes.inner[k] is not None:
                     # a ray that starts in the link's outer shape may start in it: never sure
                     m = np.flatnonzero(meets & (t_in > t_start))
                     e = inner_entry(
@@ -455,7 +460,7 @@ class Lidar:
 
         With culling, ``skip_redundant`` and inner shapes in ``boxes``, rays whose return can
         only mark cells that cast rays already marked (or fall outside the map) are not cast
-        (:meth:`_redundant_maps`); the maps equal the full scan's.
+        (:meth:`_redundant_maps`). Off by default: it lost a cell the full scan marks once.
         """
         n = len(positions)
         c = self.config
@@ -521,8 +526,7 @@ class Lidar:
                     keep,
                     ground_id,
                 )
-                i, j, inside = cell_indices(pts[hit, :2])
-                maps[owner[sel][hit][inside], i[inside], j[inside]] = 1
+                maps[:] |= occupancy_maps(pts[hit, :2], owner[sel][hit], n, MAP_SIZE, RESOLUTION_M)
             return len(sel)
 
         n1 = cast_into(first)
