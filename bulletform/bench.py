@@ -49,11 +49,11 @@ def bench_lidar(reps: int) -> dict:
         lidar, client = env.lidar, env.world.client
         rng = np.random.default_rng(0)
         boxes = env.world.body_boxes()
-        *seg, entry = lidar.segments_with_entry(pos, head, boxes)
+        *seg, entry, links = lidar.segments_with_entry(pos, head, boxes)
         one_box = lidar.segments(pos, head, replace(boxes, part_lo=None, part_hi=None))
         # what culling without skipping casts: the link-box segments, height-trimmed (noise on)
         noise = rng.standard_normal((9, lidar.rays_per_scan)) * lidar.config.noise_std_m
-        owner, cast, s0, s1 = lidar.trim_to_kept(*seg, entry, noise[seg[0], seg[1]])
+        owner, cast, s0, s1 = lidar.trim_to_kept(*seg, entry, links, noise[seg[0], seg[1]])
         # a reference: casting exactly the rays whose return is kept (the floor without skipping)
         a_, b_ = lidar.endpoints(pos, head, owner, cast, s0, s1)
         ids, frac = lidar._cast(client, a_, b_)

@@ -255,6 +255,28 @@ def test_in_map_by_hand():
     )
 
 
+def inside_outer_shape(boxes, points, tol=-1e-9):
+    """``bool (M,)``: world ``points (M, 3)`` inside some robot's outer link shape (by hand;
+    ``tol < 0``: strictly inside, so a point on a surface is outside)."""
+    inside = np.zeros(len(points), bool)
+    for k in range(len(boxes.centres)):
+        q = (points - boxes.centres[k]) @ boxes.rotations[k]  # base frame
+        for shape in boxes.outer:
+            if shape is None:
+                continue
+            kind, centre, par = shape
+            r = q - np.asarray(centre)
+            if kind == "box":
+                inside |= np.all(np.abs(r) <= np.asarray(par) + tol, axis=1)
+            elif kind == "sphere":
+                inside |= np.linalg.norm(r, axis=1) <= par + tol
+            else:
+                axis, radius, half, _ = par
+                radial = np.hypot(*[r[:, a] for a in range(3) if a != axis])
+                inside |= (radial <= radius + tol) & (np.abs(r[:, axis]) <= half + tol)
+    return inside
+
+
 def inside_shape(shape, q, tol=1e-12):
     """Whether base-frame point ``q (3,)`` lies in a ``sim.link_shapes`` shape (by hand)."""
     kind, centre, par = shape
@@ -335,14 +357,30 @@ def test_height_filter_trim_casts_fewer_rays_and_keeps_the_full_scan(noise, drop
             np.testing.assert_allclose(points[True][0], points[False][0], atol=1e-9)
             # by hand: a noiseless ray of elevation el ends where it sinks below the filter height
             lidar = Lidar(LidarConfig(noise_std_m=0.0))
-            owner, ray, s0, s1, entry = lidar.segments_with_entry(p, h, world.body_boxes())
-            o2, r2, _, e2 = lidar.trim_to_kept(owner, ray, s0, s1, entry)
+            # unless that point lies inside a link: then where the ray leaves it
+            boxes = world.body_boxes()
+            owner, ray, s0, s1, entry, links = lidar.segments_with_entry(p, h, boxes)
+            o2, r2, _, e2 = lidar.trim_to_kept(owner, ray, s0, s1, entry, links)
             el = lidar.elevations[r2 // lidar.n_azimuth]
-            below = el < 0
-            limit = (lidar.config.height_m - lidar.config.ground_filter_m) / np.sin(-el[below])
-            assert np.all(e2[below] <= limit + 1e-12)
+            with np.errstate(divide="ignore"):
+                limit = np.where(
+                    el < 0,
+                    (lidar.config.height_m - lidar.config.ground_filter_m) / np.sin(-el),
+                    np.inf,
+                )
+            at_limit = e2 <= limit + 1e-12
+            assert at_limit.mean() > 0.9
+            # (at range_m a ray ends where the full scan's does)
+            end_points = lidar.endpoints(p, h, o2, r2, e2, e2)[1]
+            in_range = e2 < lidar.config.range_m - 1e-9
+            assert not inside_outer_shape(boxes, end_points[in_range]).any()
+            moved = ~at_limit
+            # a moved end lies beyond the limit point, which is inside a link
+            limit_points = lidar.endpoints(p, h, o2[moved], r2[moved], e2[moved], limit[moved])[1]
+            assert inside_outer_shape(boxes, limit_points, tol=1e-9).all()
             assert np.all(
-                lidar.config.height_m + np.sin(el) * e2 >= lidar.config.ground_filter_m - 1e-9
+                lidar.config.height_m + np.sin(el[at_limit]) * e2[at_limit]
+                >= lidar.config.ground_filter_m - 1e-9
             )
             trimmed += len(ray) - len(r2)
         finally:
@@ -388,7 +426,7 @@ def test_rays_through_an_inner_shape_hit_between_entry_and_inner_entry(landmark,
         try:
             pos, head = world.poses()
             lidar = Lidar(LidarConfig(noise_std_m=0.0))
-            owner, ray, s0, s1, entry, sure = lidar.segments_with_bounds(
+            owner, ray, s0, s1, entry, sure, _ = lidar.segments_with_bounds(
                 pos, head, world.body_boxes()
             )
             sure_hit = sure < s1
@@ -448,3 +486,59 @@ def test_redundant_rays_are_skipped_and_maps_equal_the_full_scan(noise, dropout,
         finally:
             world.close()
     assert cast < 0.6 * segments
+
+
+def test_clear_of_links_by_hand():
+    """Ends inside a link's stretch move to its exit, through overlapping stretches; ends on a
+    surface or outside every stretch stay."""
+    from bulletform.sim.lidar import clear_of_links, links_of_kept
+
+    links = (
+        np.array([0, 0, 1, 1, 2]),
+        np.array([1.0, 1.8, 3.0, 5.0, 0.5]),
+        np.array([2.0, 2.5, 4.0, 6.0, 0.7]),
+    )
+    end = np.array([1.5, 3.5, 0.7, 9.0])
+    np.testing.assert_array_equal(clear_of_links(end, links), [2.5, 4.0, 0.7, 9.0])
+    np.testing.assert_array_equal(end, [1.5, 3.5, 0.7, 9.0])  # not modified in place
+    empty = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+    np.testing.assert_array_equal(clear_of_links(end, empty), end)
+    # keeping segments 1 and 2 of 0..3: their stretches, renumbered 0 and 1
+    kept = links_of_kept(links, np.array([False, True, True, False]))
+    np.testing.assert_array_equal(kept[0], [0, 0, 1])
+    np.testing.assert_array_equal(kept[1], [3.0, 5.0, 0.5])
+    np.testing.assert_array_equal(kept[2], [4.0, 6.0, 0.7])
+
+
+@pytest.mark.parametrize("skip", [False, True])
+def test_no_cast_ray_ends_inside_a_link(skip, rng, monkeypatch):
+    """Bullet misses a convex shape now and then when a ray ends inside it, so neither the
+    height-filter trim nor redundant-ray skipping may end a cast ray inside a robot's link
+    (checked by hand against the outer shapes, on driven and tilted teams)."""
+    cast_ends = []
+    original = Lidar._cast
+
+    def recording(self, client, starts, ends):
+        # keep the ends short of range_m (there a ray ends where the full scan's does)
+        d = (ends - starts) / np.linalg.norm(ends - starts, axis=1, keepdims=True)
+        start_m = self.config.min_range_m / np.sqrt(1 - d[:, 2] ** 2)
+        range_m = np.linalg.norm(ends - starts, axis=1) + start_m
+        cast_ends.append(ends[range_m < self.config.range_m - 1e-9])
+        return original(self, client, starts, ends)
+
+    monkeypatch.setattr(Lidar, "_cast", recording)
+    for k in range(3):
+        world = driven_world(rng, 9, tilt=k == 2)
+        try:
+            pos, head = world.poses()
+            boxes = world.body_boxes()
+            lidar = Lidar(LidarConfig(skip_redundant=skip))
+            cast_ends.clear()
+            lidar.occupancy_maps(
+                world.client, pos, head, np.random.default_rng(k), world.ground, boxes
+            )
+            ends = np.concatenate(cast_ends)
+            assert len(ends) > 500
+            assert not inside_outer_shape(boxes, ends).any()
+        finally:
+            world.close()

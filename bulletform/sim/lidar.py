@@ -7,7 +7,8 @@ through the bounding box of one of another robot's links (chassis, wheels, caste
 before meeting the ground plane, each ending at its last box exit; every other ray, and every
 ray beyond that point, can only hit the ground (removed by the height filter) or nothing, so
 the maps equal the full scan's. Segments are also cut where their return would fall below the
-height filter, and rays that meet no link's outer shape are not cast. Optionally
+height filter (never inside a link: Bullet now and then misses a shape a ray ends in), and rays
+that meet no link's outer shape are not cast. Optionally
 (``skip_redundant``, off by default: in one closed-loop trial it lost a cell the full scan marks),
 a ray that surely hits within a known short stretch (it passes through a shape inside a link,
 :mod:`bulletform.sim.link_shapes`) is not cast when every map cell that stretch can mark is
@@ -33,7 +34,7 @@ from bulletform.sim.link_shapes import (  # noqa: F401 (re-exported)
 )
 
 MAX_RAYS_PER_BATCH = 16383  # rayTestBatch loses/mangles results at 16384
-SURE_PAST_M = 1e-3  # how far a ray that surely hits by sure_m is cast beyond it
+SURE_PAST_M = 1e-3  # a ray that surely hits by sure_m is cast this far beyond, then out of links
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,38 @@ class BodyBoxes:
             np.array([-radius_m, -radius_m, -0.01]),
             np.array([radius_m, radius_m, top_m]),
         )
+
+
+def clear_of_links(end_m: np.ndarray, links) -> np.ndarray:
+    """Move ray ends ``(M,)`` m that lie inside a link out to where the ray leaves it.
+
+    ``links = (segment, t_in, t_out)``: the stretches ``t_in < t < t_out`` that segment
+    ``segment`` spends inside a link's outer shape (:meth:`Lidar.segments_with_bounds`). Bullet
+    misses a convex shape now and then when the ray ends inside it (measured: 55 of 48,227 rays
+    ending 0-30 cm past their hit inside a link changed their hit; 0 of 21,465 ending outside
+    every link), so no cast ray may end inside one. Overlapping stretches (a wheel in the chassis)
+    are left in turn; a new end array is returned.
+    """
+    end = np.array(end_m, dtype=float)
+    segment, t_in, t_out = links
+    while len(segment):
+        e = end[segment]
+        inside = (t_in < e) & (e < t_out)
+        if not inside.any():
+            return end
+        np.maximum.at(end, segment[inside], t_out[inside])
+    return end
+
+
+def links_of_kept(links, kept: np.ndarray):
+    """The stretches ``links`` of the segments where ``kept (M,)`` is True, numbered as
+    ``segments[kept]``."""
+    place = np.full(len(kept), -1, dtype=np.int64)
+    place[kept] = np.arange(int(np.count_nonzero(kept)))
+    segment, t_in, t_out = links
+    new = place[segment]
+    on = new >= 0
+    return new[on], t_in[on], t_out[on]
 
 
 class Lidar:
@@ -221,19 +254,23 @@ class Lidar:
         return self.segments_with_entry(positions, headings, boxes)[:4]
 
     def segments_with_entry(self, positions, headings, boxes: BodyBoxes | None = None):
-        """``owner, ray, start_m, end_m, entry_m``: the segments and their first box entry (m).
+        """``owner, ray, start_m, end_m, entry_m, links``: the segments, their first box entry (m)
+        and the stretches they spend inside links (for :meth:`trim_to_kept`).
 
         :meth:`segments_with_bounds` also gives where each surely hits.
         """
-        return self.segments_with_bounds(positions, headings, boxes, sure=False)[:5]
+        *seg, _, links = self.segments_with_bounds(positions, headings, boxes, sure=False)
+        return (*seg, links)
 
     def segments_with_bounds(
         self, positions, headings, boxes: BodyBoxes | None = None, sure: bool = True
     ):
-        """``owner, ray, start_m, end_m, entry_m, sure_m``: the segments, their first link entry
-        and their first entry into an inner shape (``boxes.inner``; ``inf`` where none, or
+        """``owner, ray, start_m, end_m, entry_m, sure_m, links``: the segments, their first link
+        entry and their first entry into an inner shape (``boxes.inner``; ``inf`` where none, or
         without inner shapes, or with ``sure=False``, which skips that work). A ray with
-        ``sure_m < end_m`` hits a robot in ``[entry_m, sure_m]``.
+        ``sure_m < end_m`` hits a robot in ``[entry_m, sure_m]``. ``links = (segment, t_in, t_out)``
+        lists every stretch of a segment inside a link's outer shape (or link box): a cast ray
+        must not end inside one (:func:`clear_of_links`).
 
         Full scan (culling off): every ray from ``min_range_m`` to ``range_m``. Culling keeps only
         the rays that pass through another robot's oriented bounding box before they reach the
@@ -243,7 +280,7 @@ class Lidar:
         (whose returns are removed) or empty space, so the returned points are those of the full
         scan. The start stays at ``min_range_m``: Bullet's
         ray-vs-convex result moves by up to centimetres when the start moves, but by < 1e-12 m
-        when only the end does.
+        when only the end does, as long as it does not end inside a link (:func:`clear_of_links`).
         """
         c = self.config
         n = len(positions)
@@ -251,7 +288,8 @@ class Lidar:
             owner = np.repeat(np.arange(n), self.rays_per_scan)
             ray = np.tile(np.arange(self.rays_per_scan), n)
             start = self._start[ray]
-            return owner, ray, start, self._end[ray], start, np.full(len(ray), np.inf)
+            none = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+            return owner, ray, start, self._end[ray], start, np.full(len(ray), np.inf), none
         if boxes is None:
             boxes = BodyBoxes.cylinders(positions, self.body_radius_m, self.body_top_m)
         ii, jj, *rect = self._pair_rectangles(positions, headings, boxes)
@@ -285,7 +323,9 @@ class Lidar:
         hit = np.flatnonzero(t_enter < t_exit)
         pair, ray, t_enter, t_exit = pair[hit], ray[hit], t_enter[hit], t_exit[hit]
         with_sure, sure = sure, np.full(len(ray), np.inf)
+        stretches = [(np.arange(len(ray)), t_enter, t_exit)]  # (ray, t_in, t_out) inside links
         if boxes.part_lo is not None:  # keep rays that meet a link's box; end at the last link exit
+            stretches = []
             o_box, inv_d, t_start = o_box[:, hit], inv_d[:, hit], self._start[ray]
             d_box = d_box[:, hit]
             end = np.full(len(ray), -np.inf)
@@ -309,6 +349,8 @@ class Lidar:
                         outer, o_box[:, m], d_box[:, m], inv_d[:, m], t_in[m], t_out[m]
                     )
                     meets[m] = t_in[m] < t_out[m]
+                met = np.flatnonzero(meets)
+                stretches.append((met, t_in[met], t_out[met]))
                 end = np.where(meets & (t_out > end), t_out, end)
                 entry = np.where(meets & (t_in < entry), t_in, entry)
                 if with_sure and boxes.inner is not None and boxes.inner[k] is not None:
@@ -318,7 +360,7 @@ class Lidar:
                         boxes.inner[k], o_box[:, m], d_box[:, m], inv_d[:, m], t_start[m], t_exit[m]
                     )
                     sure[m] = np.minimum(sure[m], e)
-            hit = np.flatnonzero(end > -np.inf)
+            n_met, hit = len(end), np.flatnonzero(end > -np.inf)
             pair, ray, t_enter, t_exit = pair[hit], ray[hit], entry[hit], end[hit]
             sure = sure[hit]
         key = ii[pair] * self.rays_per_scan + ray
@@ -331,23 +373,38 @@ class Lidar:
             reduce(np.minimum, t_enter),
             reduce(np.minimum, sure),
         )
+        # every stretch's segment: where its ray went through the filter above, the sort and reduce
+        segment_of = np.empty(len(key), dtype=np.int64)
+        if len(key):
+            segment_of[order] = np.cumsum(np.r_[True, key[1:] != key[:-1]]) - 1
+        if boxes.part_lo is not None:
+            of_met = np.full(n_met, -1, dtype=np.int64)
+            of_met[hit] = segment_of
+            segment_of = of_met  # every stretch's ray is in hit
+        links = (
+            np.concatenate([segment_of[q] for q, _, _ in stretches]),
+            np.concatenate([t_in for _, t_in, _ in stretches]),
+            np.concatenate([t_out for _, _, t_out in stretches]),
+        )
         key = key[first]
         ray = key % self.rays_per_scan
-        return key // self.rays_per_scan, ray, self._start[ray], end, entry, sure
+        return key // self.rays_per_scan, ray, self._start[ray], end, entry, sure, links
 
-    def trim_to_kept(self, owner, ray, start_m, end_m, entry_m, noise=None, keep=None):
+    def trim_to_kept(self, owner, ray, start_m, end_m, entry_m, links, noise=None, keep=None):
         """Shorten culled segments to where a return can pass the height filter; drop the rest.
 
         A return at true range ``r`` along a ray of elevation ``el < 0`` is reported at height
         ``height_m + sin(el) (r + noise)`` and removed below ``ground_filter_m``, i.e. beyond
         ``r_keep = (height_m - ground_filter_m) / sin(-el) - noise``. Whatever a ray meets first
-        beyond ``r_keep`` is removed, so its segment may end there (Bullet's hit along a ray does
-        not move when only the end does); a ray that enters no box before ``r_keep``
-        (``entry_m``, from :meth:`segments_with_entry`), or whose return dropout removes (``keep``
-        False), is not cast. ``noise (M,)`` m and ``keep (M,)`` are the per-ray draws of
-        :meth:`scan` (None: noise off, no dropout). Returns the kept ``owner, ray, start_m, end_m``.
+        beyond ``r_keep`` is removed, so its segment may end there, or where it leaves the link
+        it is in at ``r_keep`` (``links``, see :func:`clear_of_links`); a ray that enters no box
+        before ``r_keep`` (``entry_m``, from :meth:`segments_with_entry`), or whose return
+        dropout removes (``keep`` False), is not cast. ``noise (M,)`` m and ``keep (M,)`` are the
+        per-ray draws of :meth:`scan` (None: noise off, no dropout). Returns the kept
+        ``owner, ray, start_m, end_m``.
         """
         cast, end = self._kept(ray, start_m, end_m, entry_m, noise, keep)
+        end = clear_of_links(end, links)
         return owner[cast], ray[cast], start_m[cast], end[cast]
 
     def _kept(self, ray, start_m, end_m, entry_m, noise, keep):
@@ -435,7 +492,7 @@ class Lidar:
         """
         c = self.config
         noise, keep = self._draws(rng, len(positions))
-        owner, ray, s0, s1, entry = self.segments_with_entry(positions, headings, boxes)
+        owner, ray, s0, s1, entry, links = self.segments_with_entry(positions, headings, boxes)
         if c.culling:
             owner, ray, s0, s1 = self.trim_to_kept(
                 owner,
@@ -443,6 +500,7 @@ class Lidar:
                 s0,
                 s1,
                 entry,
+                links,
                 None if noise is None else noise[owner, ray],
                 None if keep is None else keep[owner, ray],
             )
@@ -477,15 +535,19 @@ class Lidar:
         Pass 1 casts every other ray and, of the rays whose segment lies in one map cell, one per
         (robot, cell); pass 2 casts the rest of a cell's rays if its representative did not mark
         it, and the rays whose segment spans cells not all marked after pass 1. Rays whose segment
-        lies outside the map are not cast, and a known ray ends ``SURE_PAST_M`` beyond ``sure_m``
-        (Bullet tests every link box a ray passes, so shorter rays cost less).
+        lies outside the map are not cast, and a known ray ends where it leaves the link(s) it is
+        in ``SURE_PAST_M`` beyond ``sure_m`` (:func:`clear_of_links`; Bullet tests every link box
+        a ray passes, so shorter rays cost less).
         ``self.last_counts`` says how many rays went where.
         """
         n = len(positions)
         noise, keep = self._draws(rng, n)
-        owner, ray, s0, s1, entry, sure = self.segments_with_bounds(positions, headings, boxes)
+        owner, ray, s0, s1, entry, sure, links = self.segments_with_bounds(
+            positions, headings, boxes
+        )
         nz = None if noise is None else noise[owner, ray]
         cast, end = self._kept(ray, s0, s1, entry, nz, None if keep is None else keep[owner, ray])
+        links = links_of_kept(links, cast)
         owner, ray, s0, end, entry, sure = (a[cast] for a in (owner, ray, s0, end, entry, sure))
         nz = np.zeros(len(ray)) if nz is None else nz[cast]
         known = sure < end  # the first hit is a robot at [entry, sure], inside the segment
@@ -493,8 +555,9 @@ class Lidar:
         db = self._dir_body[ray, :2]
         i0, j0, _ = cell_indices(db * (entry + nz)[:, None])
         i1, j1, _ = cell_indices(db * (hit_end + nz)[:, None])
-        # a known ray need not go past its hit: 1 mm beyond sure_m (Bullet's hit does not move)
+        # a known ray need not go past its hit: 1 mm beyond sure_m, then out of the links it is in
         end = np.where(known, np.minimum(end, hit_end + SURE_PAST_M), end)
+        end = clear_of_links(end, links)
         ilo, ihi, jlo, jhi = (
             np.minimum(i0, i1),
             np.maximum(i0, i1),
