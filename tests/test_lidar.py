@@ -147,16 +147,14 @@ def test_config_rejects_nonsense():
 
 def test_slab_intersection_matches_sampling_along_the_ray(rng):
     """The slab interval equals where densely sampled ray points lie inside the box."""
-    from bulletform.sim.lidar import inverse_direction, slab_intersection
+    from bulletform.sim.culling_kernel import intervals
 
     lo, hi = np.array([-0.3, -0.2, 0.0]), np.array([0.4, 0.2, 0.25])
     origin = rng.uniform(-2, 2, (3, 400))
     d = rng.normal(size=(3, 400))
     d[:, :20] = np.array([[1.0], [0.0], [0.0]])  # axis-parallel rays
     d /= np.linalg.norm(d, axis=0)
-    t_enter, t_exit = slab_intersection(
-        origin, inverse_direction(d), lo, hi, np.zeros(400), np.full(400, 5.0)
-    )
+    t_enter, t_exit = intervals(("box", (lo + hi) / 2, (hi - lo) / 2), origin, d, 0.0, 5.0)
     t = np.linspace(0, 5, 20001)
     q = origin[:, :, None] + d[:, :, None] * t  # (3, rays, samples)
     inside = np.all((q >= lo[:, None, None]) & (q <= hi[:, None, None]), axis=0)

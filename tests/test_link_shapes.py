@@ -1,20 +1,11 @@
-"""Link shapes for culling and redundant-ray skipping: interval geometry by sampling and by hand,
-inner inside outer inside the link boxes."""
+"""Link shapes for culling and redundant-ray skipping, and the compiled ray geometry on them:
+intervals by sampling and by hand, inner inside outer inside the link boxes."""
 
 import numpy as np
 import pytest
 
-from bulletform.sim.lidar import inverse_direction as inverse
-from bulletform.sim.link_shapes import (
-    P3DX_INNER,
-    P3DX_OUTER,
-    SHRINK_M,
-    box_interval,
-    cylinder_interval,
-    inner_entry,
-    shape_interval,
-    sphere_interval,
-)
+from bulletform.sim.culling_kernel import inner_entries, intervals, shape_table
+from bulletform.sim.link_shapes import P3DX_INNER, P3DX_OUTER, SHRINK_M
 from bulletform.sim.world import robot_link_bounds
 
 
@@ -48,7 +39,7 @@ def check_against_samples(t_in, t_out, t, inside):
 def test_cylinder_interval_matches_sampling(axis, rng):
     origin, d = random_rays(rng)
     centre, radius, half = np.array([0.1, -0.2, 0.05]), 0.3, 0.25
-    t_in, t_out = cylinder_interval(origin, d, inverse(d), centre, axis, radius, half, 0.0, 5.0)
+    t_in, t_out = intervals(("cylinder", centre, (axis, radius, half, 32)), origin, d, 0.0, 5.0)
     u, v = [a for a in range(3) if a != axis]
 
     def inside(q):
@@ -61,7 +52,7 @@ def test_cylinder_interval_matches_sampling(axis, rng):
 def test_sphere_interval_matches_sampling(rng):
     origin, d = random_rays(rng)
     centre, radius = np.array([0.2, 0.0, -0.1]), 0.35
-    t_in, t_out = sphere_interval(origin, d, centre, radius, 0.0, 5.0)
+    t_in, t_out = intervals(("sphere", centre, radius), origin, d, 0.0, 5.0)
 
     def inside(q):
         return np.sum((q - centre[:, None, None]) ** 2, axis=0) <= radius**2
@@ -72,7 +63,7 @@ def test_sphere_interval_matches_sampling(rng):
 def test_box_interval_matches_sampling(rng):
     origin, d = random_rays(rng)
     centre, half = np.array([0.0, 0.1, -0.1]), np.array([0.4, 0.2, 0.15])
-    t_in, t_out = box_interval(origin, inverse(d), centre, half, 0.0, 5.0)
+    t_in, t_out = intervals(("box", centre, half), origin, d, 0.0, 5.0)
 
     def inside(q):
         return np.all(np.abs(q - centre[:, None, None]) <= half[:, None, None], axis=0)
@@ -80,26 +71,29 @@ def test_box_interval_matches_sampling(rng):
     check_against_samples(t_in, t_out, *sampled_interval(origin, d, inside))
 
 
+CYLINDER = ("cylinder", (0.0, 0.0, 0.0), (2, 0.5, 1.0, 32))  # z axis, radius 0.5, 2 m long
+
+
 def test_cylinder_entry_by_hand():
     # a ray along +x from x = -2 towards a z-axis cylinder of radius 0.5: enters at 1.5 m
     o, d = np.array([[-2.0], [0.0], [0.0]]), np.array([[1.0], [0.0], [0.0]])
-    t_in, t_out = cylinder_interval(o, d, inverse(d), np.zeros(3), 2, 0.5, 1.0, 0.0, 10.0)
+    t_in, t_out = intervals(CYLINDER, o, d, 0.0, 10.0)
     assert t_in[0] == pytest.approx(1.5) and t_out[0] == pytest.approx(2.5)
     # offset by 0.3 sideways: chord half-length 0.4
     o2 = np.array([[-2.0], [0.3], [0.0]])
-    t_in, t_out = cylinder_interval(o2, d, inverse(d), np.zeros(3), 2, 0.5, 1.0, 0.0, 10.0)
+    t_in, t_out = intervals(CYLINDER, o2, d, 0.0, 10.0)
     assert t_in[0] == pytest.approx(1.6) and t_out[0] == pytest.approx(2.4)
     # above the cylinder's top: misses
     o3 = np.array([[-2.0], [0.0], [1.2]])
-    t_in, t_out = cylinder_interval(o3, d, inverse(d), np.zeros(3), 2, 0.5, 1.0, 0.0, 10.0)
+    t_in, t_out = intervals(CYLINDER, o3, d, 0.0, 10.0)
     assert not t_in[0] < t_out[0]
     # the chassis's inner box, from the front along its mid-height: entered 1 mm behind its face
     o4 = np.array([[-3.0], [0.0], [0.051]])
-    e = inner_entry(P3DX_INNER[0], o4, d, inverse(d), 0.0, 10.0)
+    e = inner_entries(P3DX_INNER[0], o4, d, 0.0, 10.0)
     assert e[0] == pytest.approx(3.0 - 0.2275 + SHRINK_M)
     # ... but never from a start inside it
     o5 = np.array([[0.0], [0.0], [0.051]])
-    assert inner_entry(P3DX_INNER[0], o5, d, inverse(d), 0.0, 10.0)[0] == np.inf
+    assert inner_entries(P3DX_INNER[0], o5, d, 0.0, 10.0)[0] == np.inf
 
 
 def bounding_half(shape):
@@ -125,8 +119,8 @@ def test_inner_inside_outer_and_outer_shapes_reach_the_link_boxes(rng):
         q = c[:, None] + rng.uniform(-1, 1, (3, 4000)) * h[:, None]
         d = np.tile(np.array([[1.0], [0.0], [0.0]]), 4000)
         # a point is inside a shape iff a ray from it along +x is inside at t = 0
-        ti, to = shape_interval(inner, q, d, inverse(d), -1.0, 1.0)
-        tj, tk = shape_interval(outer, q, d, inverse(d), -1.0, 1.0)
+        ti, to = intervals(inner, q, d, -1.0, 1.0)
+        tj, tk = intervals(outer, q, d, -1.0, 1.0)
         in_inner = (ti <= 0) & (to >= 0)
         assert in_inner.sum() > 1000
         assert np.all((tj[in_inner] <= 0) & (tk[in_inner] >= 0)), k
@@ -140,3 +134,13 @@ def test_inner_shapes_lie_inside_the_link_boxes():
     for k, shape in enumerate(P3DX_INNER):
         c, h = bounding_half(shape)
         assert np.all(lo[k] <= c - h) and np.all(c + h <= hi[k]), k
+
+
+def test_shape_table_by_hand():
+    kind, table = shape_table(P3DX_OUTER[:2], 3)  # the chassis box, a wheel, and a missing part
+    assert kind.tolist() == [1, 2, 0]
+    np.testing.assert_allclose(
+        table[0], [0, 0, 0.051, 0.2275 + 0.0015, 0.145 + 0.0015, 0.0885 + 0.0015, 0]
+    )
+    np.testing.assert_allclose(table[1], [0, 0.1655, 0, 1, 0.0975 + 0.0025, 0.0185 + 0.0025, 0])
+    assert not table[2].any()

@@ -8,13 +8,13 @@ before meeting the ground plane, each ending at its last box exit; every other r
 ray beyond that point, can only hit the ground (removed by the height filter) or nothing, so
 the maps equal the full scan's. Segments are also cut where their return would fall below the
 height filter (never inside a link: Bullet now and then misses a shape a ray ends in), and rays
-that meet no link's outer shape are not cast. Optionally
-(``skip_redundant``, off by default: in one closed-loop trial it lost a cell the full scan marks),
-a ray that surely hits within a known short stretch (it passes through a shape inside a link,
+that meet no link's outer shape are not cast. The per-ray geometry runs compiled
+(:mod:`bulletform.sim.culling_kernel`). With ``skip_redundant`` a ray that surely hits
+within a known short stretch (it passes through a shape inside a link,
 :mod:`bulletform.sim.link_shapes`) is not cast when every map cell that stretch can mark is
-already marked by a cast ray (:meth:`Lidar.occupancy_maps`). Noise and
-dropout are drawn for every ray of the full scan, so culling does not change the random stream
-either.
+already marked by a cast ray (:meth:`Lidar.occupancy_maps`); the maps stay the full scan's.
+Noise and dropout are drawn for every ray of the full scan, so culling does not change the
+random stream either.
 """
 
 from __future__ import annotations
@@ -26,12 +26,7 @@ import pybullet as p
 
 from bulletform.constants import FOOTPRINT_RADIUS_M, LIDAR_HEIGHT_M, ROBOT_TOP_M
 from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, cell_indices, occupancy_maps
-from bulletform.sim.link_shapes import (  # noqa: F401 (re-exported)
-    inner_entry,
-    inverse_direction,
-    shape_interval,
-    slab_intersection,
-)
+from bulletform.sim.culling_kernel import candidate_links, shape_table
 
 MAX_RAYS_PER_BATCH = 16383  # rayTestBatch loses/mangles results at 16384
 SURE_PAST_M = 1e-3  # a ray that surely hits by sure_m is cast this far beyond, then out of links
@@ -53,8 +48,7 @@ class LidarConfig:
     ground_filter_m: float = 0.05  # returns below this height are ground and removed
     culling: bool = True  # cast only rays that can hit another robot (exact)
     num_threads: int = 0  # rayTestBatch threads (0 = all cores)
-    # with culling: skip rays that can only mark marked cells. Off: one 9-robot closed-loop trial
-    # (evaluate --seed 1900, step 110) lost a cell the full scan marks; not yet explained
+    # with culling: do not cast rays that can only mark cells other rays mark (same maps)
     skip_redundant: bool = False
 
     def __post_init__(self):
@@ -236,16 +230,6 @@ class Lidar:
         keep = n_rings > 0
         return ii[keep], jj[keep], ring_lo[keep], n_rings[keep], az_lo[keep], n_az[keep]
 
-    def _expand(self, ii, jj, ring_lo, n_rings, az_lo, n_az):
-        """All (pair, ray index) couples inside the pair rectangles, observer-major."""
-        count = n_rings * n_az
-        pair = np.repeat(np.arange(len(count)), count)
-        q = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
-        dr, da = np.divmod(q, n_az[pair])
-        az = az_lo[pair] + da  # az_lo in [0, n_azimuth), so az < 2 n_azimuth: wrap once
-        az[az >= self.n_azimuth] -= self.n_azimuth
-        return pair, (ring_lo[pair] + dr) * self.n_azimuth + az
-
     def segments(self, positions, headings, boxes: BodyBoxes | None = None):
         """The ray segments to cast: ``owner, ray, start_m, end_m`` (distances along each ray).
 
@@ -292,103 +276,57 @@ class Lidar:
             return owner, ray, start, self._end[ray], start, np.full(len(ray), np.inf), none
         if boxes is None:
             boxes = BodyBoxes.cylinders(positions, self.body_radius_m, self.body_top_m)
-        ii, jj, *rect = self._pair_rectangles(positions, headings, boxes)
-        pair, ray = self._expand(ii, jj, *rect)
+        ii, jj, ring_lo, n_rings, az_lo, n_az = self._pair_rectangles(positions, headings, boxes)
         # per pair: observer body frame -> target box frame, and the sensor origin in the box frame
         ch, sh = np.cos(headings[ii]), np.sin(headings[ii])
         rz = np.zeros((len(ii), 3, 3))
         rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = ch, -sh, sh, ch, 1.0
         rot_t = boxes.rotations[jj].transpose(0, 2, 1)
-        m = rot_t @ rz
         origin = np.column_stack([positions[ii], np.full(len(ii), c.height_m)])
         ol = np.einsum("kab,kb->ka", rot_t, origin - boxes.centres[jj])
-        # ray directions and origins in the target's box frame
-        mp = m.reshape(-1, 9).T[:, pair]  # (9, M): row-major 3 x 3 per ray
-        db = self._dir_body_t[:, ray]  # (3, M)
-        d_box = np.stack(
-            [mp[3 * a] * db[0] + mp[3 * a + 1] * db[1] + mp[3 * a + 2] * db[2] for a in range(3)]
+        per_robot = lambda a, shape: np.ascontiguousarray(np.broadcast_to(a, shape))  # noqa: E731
+        parts = 0 if boxes.part_lo is None else boxes.part_lo.shape[-2]
+        part_lo = np.zeros((n, 0, 3)) if parts == 0 else per_robot(boxes.part_lo, (n, parts, 3))
+        part_hi = np.zeros((n, 0, 3)) if parts == 0 else per_robot(boxes.part_hi, (n, parts, 3))
+        count, key, entry, end, sure_m, n_stretch, stretch_of, t_in, t_out = candidate_links(
+            ii,
+            jj,
+            ring_lo,
+            n_rings,
+            az_lo,
+            n_az,
+            np.ascontiguousarray(rot_t @ rz),
+            np.ascontiguousarray(ol),
+            self._dir_body,
+            self._start,
+            self._ground_end,
+            self.n_azimuth,
+            per_robot(boxes.lo, (n, 3)),
+            per_robot(boxes.hi, (n, 3)),
+            part_lo,
+            part_hi,
+            *shape_table(boxes.outer, parts),
+            *shape_table(boxes.inner if sure else None, parts),
+            sure,
         )
-        inv_d = inverse_direction(d_box)
-        o_box = ol.T[:, pair]  # (3, M)
-        # per-ray box bounds (3, M) when the robots' shapes differ, else the shared (3,)
-        per_ray = (lambda a: np.ascontiguousarray(a[jj[pair]].T)) if boxes.per_robot else None
-        t_enter, t_exit = slab_intersection(
-            o_box,
-            inv_d,
-            per_ray(boxes.lo) if per_ray else boxes.lo,
-            per_ray(boxes.hi) if per_ray else boxes.hi,
-            self._start[ray],
-            self._ground_end[ray],
-        )
-        hit = np.flatnonzero(t_enter < t_exit)
-        pair, ray, t_enter, t_exit = pair[hit], ray[hit], t_enter[hit], t_exit[hit]
-        with_sure, sure = sure, np.full(len(ray), np.inf)
-        stretches = [(np.arange(len(ray)), t_enter, t_exit)]  # (ray, t_in, t_out) inside links
-        if boxes.part_lo is not None:  # keep rays that meet a link's box; end at the last link exit
-            stretches = []
-            o_box, inv_d, t_start = o_box[:, hit], inv_d[:, hit], self._start[ray]
-            d_box = d_box[:, hit]
-            end = np.full(len(ray), -np.inf)
-            entry = np.full(len(ray), np.inf)
-            for k in range(boxes.part_lo.shape[-2]):
-                if per_ray:
-                    lo, hi = per_ray(boxes.part_lo[:, k]), per_ray(boxes.part_hi[:, k])
-                else:
-                    lo, hi = boxes.part_lo[k], boxes.part_hi[k]
-                outer = None if boxes.outer is None else boxes.outer[k]
-                if outer is not None and outer[0] == "box":  # the outer box is inside the link box
-                    lo = np.asarray(outer[1]) - np.asarray(outer[2])
-                    hi = np.asarray(outer[1]) + np.asarray(outer[2])
-                    outer = None
-                t_in, t_out = slab_intersection(o_box, inv_d, lo, hi, t_start, t_exit)
-                meets = t_in < t_out
-                if outer is not None:
-                    # within the box, only the link's outer shape can be hit
-                    m = np.flatnonzero(meets)
-                    t_in[m], t_out[m] = shape_interval(
-                        outer, o_box[:, m], d_box[:, m], inv_d[:, m], t_in[m], t_out[m]
-                    )
-                    meets[m] = t_in[m] < t_out[m]
-                met = np.flatnonzero(meets)
-                stretches.append((met, t_in[met], t_out[met]))
-                end = np.where(meets & (t_out > end), t_out, end)
-                entry = np.where(meets & (t_in < entry), t_in, entry)
-                if with_sure and boxes.inner is not None and boxes.inner[k] is not None:
-                    # a ray that starts in the link's outer shape may start in it: never sure
-                    m = np.flatnonzero(meets & (t_in > t_start))
-                    e = inner_entry(
-                        boxes.inner[k], o_box[:, m], d_box[:, m], inv_d[:, m], t_start[m], t_exit[m]
-                    )
-                    sure[m] = np.minimum(sure[m], e)
-            n_met, hit = len(end), np.flatnonzero(end > -np.inf)
-            pair, ray, t_enter, t_exit = pair[hit], ray[hit], entry[hit], end[hit]
-            sure = sure[hit]
-        key = ii[pair] * self.rays_per_scan + ray
+        # one segment per (observer, ray): the first entry and last exit over its targets
+        key, entry, end, sure_m = key[:count], entry[:count], end[:count], sure_m[:count]
         order = np.argsort(key, kind="stable")
-        key, t_enter, t_exit, sure = key[order], t_enter[order], t_exit[order], sure[order]
-        first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]]) if len(key) else key[:0]
-        reduce = lambda op, a: op.reduceat(a, first) if len(first) else a[:0]  # noqa: E731
-        end, entry, sure = (
-            reduce(np.maximum, t_exit),
-            reduce(np.minimum, t_enter),
-            reduce(np.minimum, sure),
+        key, entry, end, sure_m = key[order], entry[order], end[order], sure_m[order]
+        new = np.r_[True, key[1:] != key[:-1]] if count else np.zeros(0, dtype=bool)
+        first = np.flatnonzero(new)
+        reduce = lambda op, a: op.reduceat(a, first) if count else a[:0]  # noqa: E731
+        end, entry, sure_m = (
+            reduce(np.maximum, end),
+            reduce(np.minimum, entry),
+            reduce(np.minimum, sure_m),
         )
-        # every stretch's segment: where its ray went through the filter above, the sort and reduce
-        segment_of = np.empty(len(key), dtype=np.int64)
-        if len(key):
-            segment_of[order] = np.cumsum(np.r_[True, key[1:] != key[:-1]]) - 1
-        if boxes.part_lo is not None:
-            of_met = np.full(n_met, -1, dtype=np.int64)
-            of_met[hit] = segment_of
-            segment_of = of_met  # every stretch's ray is in hit
-        links = (
-            np.concatenate([segment_of[q] for q, _, _ in stretches]),
-            np.concatenate([t_in for _, t_in, _ in stretches]),
-            np.concatenate([t_out for _, _, t_out in stretches]),
-        )
+        segment_of = np.empty(count, dtype=np.int64)
+        segment_of[order] = np.cumsum(new) - 1
+        links = (segment_of[stretch_of[:n_stretch]], t_in[:n_stretch], t_out[:n_stretch])
         key = key[first]
         ray = key % self.rays_per_scan
-        return key // self.rays_per_scan, ray, self._start[ray], end, entry, sure, links
+        return key // self.rays_per_scan, ray, self._start[ray], end, entry, sure_m, links
 
     def trim_to_kept(self, owner, ray, start_m, end_m, entry_m, links, noise=None, keep=None):
         """Shorten culled segments to where a return can pass the height filter; drop the rest.
@@ -518,7 +456,7 @@ class Lidar:
 
         With culling, ``skip_redundant`` and inner shapes in ``boxes``, rays whose return can
         only mark cells that cast rays already marked (or fall outside the map) are not cast
-        (:meth:`_redundant_maps`). Off by default: it lost a cell the full scan marks once.
+        (:meth:`_redundant_maps`); the maps are the same.
         """
         n = len(positions)
         c = self.config

@@ -7,8 +7,8 @@ entry. Dimensions come from ``data/urdf/p3dx.urdf`` and its meshes: Bullet's hit
 inside the nominal chassis box to 2 mm outside the nominal hulls (mesh margins), and the wheel
 and VLP-16 hulls are 32- and 24-gon prisms whose flat faces sit at ``r cos(pi / n)``; inner shapes
 are shrunk by ``SHRINK_M`` below that and outer ones grown by ``GROW_M``. ``tests/test_lidar.py``
-checks both properties on full scans of driven teams. Also the ray-slab geometry the LIDAR's
-culling uses. Pure numpy; metres, base (COM) frame.
+checks both properties on full scans of driven teams. The ray geometry on these shapes is
+:mod:`bulletform.sim.culling_kernel`'s. Metres, base (COM) frame.
 """
 
 from __future__ import annotations
@@ -52,90 +52,3 @@ def _outer(shape):
 
 P3DX_INNER = tuple(_inner(s) for s in _NOMINAL)  # per link, in robot_link_bounds' order
 P3DX_OUTER = tuple(_outer(s) for s in _NOMINAL)
-
-
-def inverse_direction(direction: np.ndarray) -> np.ndarray:
-    """``1 / direction`` with 0 replaced by 1e300, so a ray parallel to a slab gets +-inf-like bounds
-    (kept iff its origin lies between the slab's planes) instead of NaN."""
-    d = np.where(direction == 0, 1e-300, direction)
-    return 1.0 / d
-
-
-def _axis_slab(origin, inv_d, lo, hi):
-    """Interval of ``t`` with ``lo <= origin + t d <= hi`` along one axis, given ``inv_d = 1 / d``."""
-    t1, t2 = (lo - origin) * inv_d, (hi - origin) * inv_d
-    return np.minimum(t1, t2), np.maximum(t1, t2)
-
-
-def slab_intersection(origin, inv_direction, lo, hi, t_min, t_max):
-    """Ray-box intersection by the slab method: where ``origin + t * direction`` (box frame) lies in
-    ``lo <= q <= hi`` (``(3,)``, or ``(3, M)`` one box per ray), clipped to ``[t_min, t_max]``.
-    ``origin, inv_direction (3, M)``, axis first
-    (contiguous rows are fast in numpy); ``inv_direction`` from :func:`inverse_direction` of unit
-    directions, so ``t`` is in metres. Returns ``t_enter, t_exit (M,)``; a ray meets the box iff
-    ``t_enter < t_exit``."""
-    t_enter, t_exit = t_min, t_max
-    for a in range(3):
-        t1, t2 = _axis_slab(origin[a], inv_direction[a], lo[a], hi[a])
-        t_enter, t_exit = np.maximum(t_enter, t1), np.minimum(t_exit, t2)
-    return t_enter, t_exit
-
-
-def box_interval(origin, inv_direction, centre, half, t_min, t_max):
-    """:func:`slab_intersection` for the axis-aligned box ``centre +- half``."""
-    c, h = np.asarray(centre), np.asarray(half)
-    return slab_intersection(origin, inv_direction, c - h, c + h, t_min, t_max)
-
-
-def _quadratic(a, b, c):
-    """Roots interval of ``a t^2 + 2 b t + c <= 0`` for ``a >= 0`` (``a ~ 0``: all or nothing)."""
-    disc = b * b - a * c
-    with np.errstate(divide="ignore", invalid="ignore"):
-        root = np.sqrt(np.maximum(disc, 0.0))
-        lo, hi = (-b - root) / a, (-b + root) / a
-    flat = a < 1e-18
-    miss = np.where(flat, c > 0, disc < 0)
-    lo = np.where(miss, np.inf, np.where(flat, -np.inf, lo))
-    hi = np.where(miss, -np.inf, np.where(flat, np.inf, hi))
-    return lo, hi
-
-
-def cylinder_interval(origin, direction, inv_direction, centre, axis, radius, half, t_min, t_max):
-    """Like :func:`box_interval` for the upright-in-``axis`` cylinder of ``radius`` and half
-    length ``half`` around ``centre`` (``direction`` unit, ``(3, M)``)."""
-    u, v = [a for a in range(3) if a != axis]
-    ou, ov = origin[u] - centre[u], origin[v] - centre[v]
-    du, dv = direction[u], direction[v]
-    lo, hi = _quadratic(du * du + dv * dv, ou * du + ov * dv, ou * ou + ov * ov - radius * radius)
-    c = centre[axis]
-    s_lo, s_hi = _axis_slab(origin[axis], inv_direction[axis], c - half, c + half)
-    return np.maximum(np.maximum(lo, s_lo), t_min), np.minimum(np.minimum(hi, s_hi), t_max)
-
-
-def sphere_interval(origin, direction, centre, radius, t_min, t_max):
-    """Like :func:`box_interval` for the ball of ``radius`` around ``centre`` (unit directions)."""
-    o = [origin[a] - centre[a] for a in range(3)]
-    b = o[0] * direction[0] + o[1] * direction[1] + o[2] * direction[2]
-    lo, hi = _quadratic(np.ones_like(b), b, o[0] ** 2 + o[1] ** 2 + o[2] ** 2 - radius * radius)
-    return np.maximum(lo, t_min), np.minimum(hi, t_max)
-
-
-def shape_interval(shape, origin, direction, inv_direction, t_min, t_max):
-    """:func:`box_interval`, :func:`cylinder_interval` or :func:`sphere_interval` of ``shape``
-    (an entry of :data:`P3DX_INNER` or :data:`P3DX_OUTER`)."""
-    kind, centre, q = shape
-    if kind == "box":
-        return box_interval(origin, inv_direction, centre, q, t_min, t_max)
-    if kind == "sphere":
-        return sphere_interval(origin, direction, centre, q, t_min, t_max)
-    axis, radius, half, _ = q
-    return cylinder_interval(
-        origin, direction, inv_direction, centre, axis, radius, half, t_min, t_max
-    )
-
-
-def inner_entry(shape, origin, direction, inv_direction, t_min, t_max):
-    """Entry ``(M,)`` m of rays into an inner shape within ``[t_min, t_max]``; ``inf`` where a ray
-    misses it or starts inside it (Bullet reports no hit on a shape a ray starts in)."""
-    t_in, t_out = shape_interval(shape, origin, direction, inv_direction, -np.inf, t_max)
-    return np.where((t_in < t_out) & (t_in > t_min), t_in, np.inf)
