@@ -73,8 +73,8 @@ def bench_lidar(reps: int) -> dict:
                     physicsClientId=client,
                 )
 
-        no_skip = lidar.__class__(replace(lidar.config, skip_redundant=False))  # the default
-        lidar = lidar.__class__(replace(lidar.config, skip_redundant=True))
+        no_skip = lidar.__class__(replace(lidar.config, skip_redundant=False))
+        lidar = lidar.__class__(replace(lidar.config, skip_redundant=True))  # the default
 
         def maps_with(lid):
             return lambda: lid.occupancy_maps(

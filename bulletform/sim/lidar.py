@@ -9,7 +9,7 @@ ray beyond that point, can only hit the ground (removed by the height filter) or
 the maps equal the full scan's. Segments are also cut where their return would fall below the
 height filter (never inside a link: Bullet now and then misses a shape a ray ends in), and rays
 that meet no link's outer shape are not cast. The per-ray geometry runs compiled
-(:mod:`bulletform.sim.culling_kernel`). With ``skip_redundant`` a ray that surely hits
+(:mod:`bulletform.sim.culling_kernel`). By default (``skip_redundant``) a ray that surely hits
 within a known short stretch (it passes through a shape inside a link,
 :mod:`bulletform.sim.link_shapes`) is not cast when every map cell that stretch can mark is
 already marked by a cast ray (:meth:`Lidar.occupancy_maps`); the maps stay the full scan's.
@@ -49,7 +49,7 @@ class LidarConfig:
     culling: bool = True  # cast only rays that can hit another robot (exact)
     num_threads: int = 0  # rayTestBatch threads (0 = all cores)
     # with culling: do not cast rays that can only mark cells other rays mark (same maps)
-    skip_redundant: bool = False
+    skip_redundant: bool = True
 
     def __post_init__(self):
         if self.n_rings < 1 or self.azimuth_resolution_deg <= 0 or self.range_m <= self.min_range_m:
