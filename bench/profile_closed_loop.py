@@ -1,6 +1,7 @@
 """Where a closed-loop step goes: 100 steps of the shipped triangulation policy with N = 9 under
 pyinstrument (``pip install pyinstrument``). ``--lidar-source FILE`` swaps in another lidar.py
-(e.g. ``git show 955ce70:bulletform/sim/lidar.py > /tmp/old_lidar.py``) for a before/after.
+(e.g. ``git show 955ce70:bulletform/sim/lidar.py > /tmp/old_lidar.py``; one that imports
+modules since changed needs those too) for a before/after.
 
     python bench/profile_closed_loop.py [--lidar-source FILE] > bench/profile_after.txt
 """
@@ -28,9 +29,12 @@ if args.lidar_source:
     spec.loader.exec_module(mod)
     other = mod.Lidar(mod.LidarConfig())
 
-    class _Adapter:  # the old API had no bounding boxes
+    class _Adapter:  # versions before 955ce70 took no bounding boxes
         def occupancy_maps(self, client, pos, head, rng, ground, boxes=None):
-            return other.occupancy_maps(client, pos, head, rng, ground)
+            try:
+                return other.occupancy_maps(client, pos, head, rng, ground, boxes)
+            except TypeError:
+                return other.occupancy_maps(client, pos, head, rng, ground)
 
     env.lidar = _Adapter()
 policy = load_policy("triangulation", fast=True)

@@ -263,3 +263,17 @@ def candidate_links(
                 sure[count] = s
                 count += 1
     return count, key, entry, end, sure, n_stretch, stretch_of, t_in_s, t_out_s
+
+
+@njit(cache=True)
+def leave_links(end, segment, t_in, t_out):
+    """In place: each ``end[s]`` inside a stretch ``t_in < end < t_out`` of its segment ``s``
+    moves to that stretch's ``t_out``, again until it lies in none (overlapping links)."""
+    moved = True
+    while moved:
+        moved = False
+        for q in range(len(segment)):
+            s = segment[q]
+            if t_in[q] < end[s] < t_out[q]:
+                end[s] = t_out[q]
+                moved = True

@@ -26,7 +26,7 @@ import pybullet as p
 
 from bulletform.constants import FOOTPRINT_RADIUS_M, LIDAR_HEIGHT_M, ROBOT_TOP_M
 from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, cell_indices, occupancy_maps
-from bulletform.sim.culling_kernel import candidate_links, shape_table
+from bulletform.sim.culling_kernel import candidate_links, leave_links, shape_table
 
 MAX_RAYS_PER_BATCH = 16383  # rayTestBatch loses/mangles results at 16384
 SURE_PAST_M = 1e-3  # a ray that surely hits by sure_m is cast this far beyond, then out of links
@@ -134,12 +134,7 @@ def clear_of_links(end_m: np.ndarray, links) -> np.ndarray:
     """
     end = np.array(end_m, dtype=float)
     segment, t_in, t_out = links
-    while len(segment):
-        e = end[segment]
-        inside = (t_in < e) & (e < t_out)
-        if not inside.any():
-            return end
-        np.maximum.at(end, segment[inside], t_out[inside])
+    leave_links(end, segment, t_in, t_out)
     return end
 
 
