@@ -489,7 +489,7 @@ def test_redundant_rays_are_skipped_and_maps_equal_the_full_scan(noise, dropout,
 def test_clear_of_links_by_hand():
     """Ends inside a link's stretch move to its exit, through overlapping stretches; ends on a
     surface or outside every stretch stay."""
-    from bulletform.sim.lidar import clear_of_links, links_of_kept
+    from bulletform.sim.lidar import clear_of_links
 
     links = (
         np.array([0, 0, 1, 1, 2]),
@@ -501,11 +501,6 @@ def test_clear_of_links_by_hand():
     np.testing.assert_array_equal(end, [1.5, 3.5, 0.7, 9.0])  # not modified in place
     empty = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
     np.testing.assert_array_equal(clear_of_links(end, empty), end)
-    # keeping segments 1 and 2 of 0..3: their stretches, renumbered 0 and 1
-    kept = links_of_kept(links, np.array([False, True, True, False]))
-    np.testing.assert_array_equal(kept[0], [0, 0, 1])
-    np.testing.assert_array_equal(kept[1], [3.0, 5.0, 0.5])
-    np.testing.assert_array_equal(kept[2], [4.0, 6.0, 0.7])
 
 
 @pytest.mark.parametrize("skip", [False, True])

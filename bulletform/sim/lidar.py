@@ -29,7 +29,6 @@ from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, cell_indices, occupancy
 from bulletform.sim.culling_kernel import candidate_links, leave_links, shape_table
 
 MAX_RAYS_PER_BATCH = 16383  # rayTestBatch loses/mangles results at 16384
-SURE_PAST_M = 1e-3  # a ray that surely hits by sure_m is cast this far beyond, then out of links
 
 
 @dataclass(frozen=True)
@@ -138,17 +137,6 @@ def clear_of_links(end_m: np.ndarray, links) -> np.ndarray:
     return end
 
 
-def links_of_kept(links, kept: np.ndarray):
-    """The stretches ``links`` of the segments where ``kept (M,)`` is True, numbered as
-    ``segments[kept]``."""
-    place = np.full(len(kept), -1, dtype=np.int64)
-    place[kept] = np.arange(int(np.count_nonzero(kept)))
-    segment, t_in, t_out = links
-    new = place[segment]
-    on = new >= 0
-    return new[on], t_in[on], t_out[on]
-
-
 class Lidar:
     """Scans all robots of a :class:`~bulletform.sim.world.World` at once and builds occupancy maps."""
 
@@ -170,8 +158,6 @@ class Lidar:
         self._dir_body = np.stack(
             [np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1
         )
-        self._az = az
-        self._dir_body_t = np.ascontiguousarray(self._dir_body.T)  # (3, R), for gathers by ray
         self._start = c.min_range_m / np.cos(el)
         self._end = np.full_like(el, c.range_m)
         # where a ray meets the ground plane z = 0, if before range_m
@@ -469,8 +455,8 @@ class Lidar:
         (robot, cell); pass 2 casts the rest of a cell's rays if its representative did not mark
         it, and the rays whose segment spans cells not all marked after pass 1. Rays whose segment
         lies outside the map are not cast, and a known ray ends where it leaves the link(s) it is
-        in ``SURE_PAST_M`` beyond ``sure_m`` (:func:`clear_of_links`; Bullet tests every link box
-        a ray passes, so shorter rays cost less).
+        in at ``sure_m`` (:func:`clear_of_links`; Bullet tests every link box a ray passes, so
+        shorter rays cost less).
         ``self.last_counts`` says how many rays went where.
         """
         n = len(positions)
@@ -480,17 +466,17 @@ class Lidar:
         )
         nz = None if noise is None else noise[owner, ray]
         cast, end = self._kept(ray, s0, s1, entry, nz, None if keep is None else keep[owner, ray])
-        links = links_of_kept(links, cast)
-        owner, ray, s0, end, entry, sure = (a[cast] for a in (owner, ray, s0, end, entry, sure))
-        nz = np.zeros(len(ray)) if nz is None else nz[cast]
         known = sure < end  # the first hit is a robot at [entry, sure], inside the segment
         hit_end = np.minimum(sure, end)
+        # a known ray need not go past its hit: it ends where it leaves the links it is in there
+        cast_end = clear_of_links(hit_end, links)
+        owner, ray, s0, entry, known, hit_end, end = (
+            a[cast] for a in (owner, ray, s0, entry, known, hit_end, cast_end)
+        )
+        nz = np.zeros(len(ray)) if nz is None else nz[cast]
         db = self._dir_body[ray, :2]
         i0, j0, _ = cell_indices(db * (entry + nz)[:, None])
         i1, j1, _ = cell_indices(db * (hit_end + nz)[:, None])
-        # a known ray need not go past its hit: 1 mm beyond sure_m, then out of the links it is in
-        end = np.where(known, np.minimum(end, hit_end + SURE_PAST_M), end)
-        end = clear_of_links(end, links)
         ilo, ihi, jlo, jhi = (
             np.minimum(i0, i1),
             np.maximum(i0, i1),
