@@ -135,6 +135,36 @@ def test_fast_path_equals_eager_within_1e4(rng):
         np.testing.assert_allclose(fast.act(occ, gso), model.act_batched(occ, gso), atol=1e-4)
 
 
+def test_pool_before_relu_is_bit_identical(rng):
+    """The fast path's max-pool → ReLU order equals the paper's ReLU → max-pool to the last bit."""
+    from bulletform.policy.fast import fused_copy
+
+    torch.manual_seed(4)
+    model = FormationPolicy().eval()
+    with torch.no_grad():  # biases of both signs, so that ReLU clips part of every block
+        for block in model.encoder.blocks:
+            block[1].bias.normal_(0.0, 0.5)
+    swapped, plain = fused_copy(model), fused_copy(model, pool_first=False)
+    assert [type(layer).__name__ for layer in swapped.encoder.blocks[0]] == [
+        "Conv2d",
+        "Identity",
+        "MaxPool2d",
+        "ReLU",
+    ]
+    maps = torch.rand(6, 1, 100, 100).lt(0.05).float()
+    with torch.inference_mode():
+        hs, hp = maps, maps
+        for bs, bp in zip(swapped.encoder.blocks, plain.encoder.blocks, strict=True):
+            hs, hp = bs(hs), bp(hp)
+            assert (hp == 0).float().mean() > 0.05  # ReLU did clip
+            assert torch.equal(hs, hp)
+    for n in (1, 9):
+        occ, gso = random_team(rng, n)
+        x, e = FormationPolicy.maps_tensor(occ), gso_to_edge_index(gso)
+        with torch.inference_mode():
+            assert torch.equal(swapped(x, e), plain(x, e))
+
+
 def test_ensemble_acts_with_the_mean_of_its_members(tmp_path, rng):
     from bulletform.policy.checkpoint import read_checkpoint, save_ensemble
 

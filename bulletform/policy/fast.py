@@ -1,7 +1,7 @@
 """Fast inference for :class:`~bulletform.policy.model.FormationPolicy` with the same outputs.
 
 fp32 path: batch-norm folded into the preceding convolutions (exact algebra, rounding only),
-channels-last memory format and ``torch.inference_mode``; outputs equal eager within 1e-4.
+max-pool before ReLU where a block has both (bit-identical), channels-last memory format and ``torch.inference_mode``; outputs equal eager within 1e-4.
 ``bf16=True`` additionally runs under bfloat16 autocast (faster on CPUs with AMX/AVX-512 bf16;
 its action error against fp32 is measured by ``make bench``).
 """
@@ -27,13 +27,21 @@ def fold_batchnorm(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
     return fused
 
 
-def fused_copy(model: FormationPolicy) -> FormationPolicy:
-    """A copy of ``model`` with every Conv→BN pair folded (BN replaced by identity)."""
+def fused_copy(model: FormationPolicy, pool_first: bool = True) -> FormationPolicy:
+    """A copy of ``model`` with every Conv→BN pair folded (BN replaced by identity).
+
+    ``pool_first``: blocks ending ReLU → max-pool run max-pool → ReLU instead, on a tensor a
+    quarter the size in blocks 1 and 3. The two orders give bit-identical results: ReLU is
+    monotone, so ``max(relu(a), relu(b)) == relu(max(a, b))`` exactly in floating point (and a
+    padded window always holds its centre, so the padding never wins).
+    """
     m = copy.deepcopy(model).eval()
     for block in m.encoder.blocks:
         conv, bn = block[0], block[1]
         block[0] = fold_batchnorm(conv, bn)
         block[1] = nn.Identity()
+        if pool_first and len(block) == 4:
+            block[2], block[3] = block[3], block[2]
     return m
 
 
