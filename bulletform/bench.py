@@ -162,13 +162,20 @@ def bench_env_step(steps: int) -> dict:
 
 
 def bench_gabriel(reps: int) -> dict:
-    from bulletform.graph import gabriel_edges, gabriel_edges_bruteforce
+    from bulletform.graph import (
+        DENSE_MAX_N,
+        gabriel_edges,
+        gabriel_edges_bruteforce,
+        gabriel_edges_delaunay,
+    )
 
     rng = np.random.default_rng(0)
     table = {}
     for n in (10, 30, 100, 300, 1000):
         pts = rng.uniform(-np.sqrt(n) * 2, np.sqrt(n) * 2, (n, 2))
-        row = {"delaunay_ms": 1e3 * _median_time(lambda: gabriel_edges(pts), reps)}
+        row = {"delaunay_ms": 1e3 * _median_time(lambda: gabriel_edges_delaunay(pts), reps)}
+        if n <= DENSE_MAX_N:  # what gabriel_edges runs for teams this small
+            row["dense_ms"] = 1e3 * _median_time(lambda: gabriel_edges(pts), reps)
         if n <= 100:
             row["bruteforce_ms"] = 1e3 * _median_time(lambda: gabriel_edges_bruteforce(pts), 1, 0)
         table[str(n)] = row
@@ -312,7 +319,10 @@ def main(argv=None) -> int:
             (
                 f"Gabriel N={n}",
                 f"{r['delaunay_ms']:.2f} ms",
-                f"brute force {r['bruteforce_ms']:.1f} ms" if "bruteforce_ms" in r else "",
+                ", ".join(
+                    ([f"dense {r['dense_ms']:.2f} ms (default)"] if "dense_ms" in r else [])
+                    + ([f"brute force {r['bruteforce_ms']:.1f} ms"] if "bruteforce_ms" in r else [])
+                ),
             )
             for n, r in G["ms_vs_n"].items()
         ],

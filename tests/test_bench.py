@@ -36,6 +36,10 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     )
     assert res["gabriel"]["n1000_ms"] > 0
     assert set(res["gabriel"]["ms_vs_n"]) == {"10", "30", "100", "300", "1000"}
+    assert (
+        "dense_ms" in res["gabriel"]["ms_vs_n"]["10"]
+        and "dense_ms" not in res["gabriel"]["ms_vs_n"]["30"]
+    )
     pol = res["policy"]
     assert set(pol["ms_per_robot_step"]) == {"5", "9", "20"}
     assert pol["fast_vs_eager"] > 0 and pol["fast_max_abs_error"] <= 1e-4
