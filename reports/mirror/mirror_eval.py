@@ -3,9 +3,8 @@
 Each robot acts with the mean of the network's action on its own map and, on its map mirrored
 left-right (body-frame y -> -y, cell column j -> 99 - j), the network's action with the two
 wheels swapped, every robot's mirrored map going through the same graph (a reflected world).
-The tasks are symmetric under that reflection and so is the expert; the network is not (its
-mean turn at the expert's formations leans one way, README "Holding versus reaching"). This
-script patches ``Policy.act`` and runs ``python -m bulletform.evaluate`` with the given arguments:
+The tasks are symmetric under that reflection and so is the expert; the network is not (at the
+expert's formations it turns left, README "A mirror-symmetric policy"). This script patches ``Policy.act`` and runs ``python -m bulletform.evaluate`` with the given arguments:
 
     python reports/mirror/mirror_eval.py --policy triangulation --num-robots 9 --trials 10 \\
         --duration 60 --seed 90000 --workers 2 --no-figures --out reports/mirror/n9
