@@ -67,7 +67,7 @@ def gabriel_edges(positions: np.ndarray) -> np.ndarray:
     """Gabriel edges ``(E, 2)`` with i < j, lexicographically sorted.
 
     Teams of up to ``DENSE_MAX_N`` robots test every pair against every robot in one numpy
-    expression (O(N^3), 0.15 ms at N = 9 against 0.6 ms for Qhull's set-up); larger ones take
+    expression (O(N^3); N = 10: 0.34 ms against 0.68 ms via Qhull in ``make bench``); larger take
     the O(N log N) Delaunay path (:func:`gabriel_edges_delaunay`). Both apply the definition's
     test, so they give the same edges.
     """

@@ -1,7 +1,8 @@
 """Fast inference for :class:`~bulletform.policy.model.FormationPolicy` with the same outputs.
 
 fp32 path: batch-norm folded into the preceding convolutions (exact algebra, rounding only),
-max-pool before ReLU where a block has both (bit-identical), channels-last memory format and ``torch.inference_mode``; outputs equal eager within 1e-4.
+max-pool before ReLU where a block has both (bit-identical), channels-last memory format and
+``torch.inference_mode``; outputs equal eager within 1e-4.
 ``bf16=True`` additionally runs under bfloat16 autocast (faster on CPUs with AMX/AVX-512 bf16;
 its action error against fp32 is measured by ``make bench``).
 """
