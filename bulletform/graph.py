@@ -63,6 +63,13 @@ def _candidate_triangles(p: np.ndarray) -> np.ndarray | None:
 DENSE_MAX_N = 24  # up to here every pair is tested against every robot at once (faster)
 
 
+def _distinct_positions(positions: np.ndarray) -> np.ndarray:
+    p = _check_positions(positions)
+    if len(np.unique(p, axis=0)) < len(p):
+        raise ValueError("two robots share the same position")
+    return p
+
+
 def gabriel_edges(positions: np.ndarray) -> np.ndarray:
     """Gabriel edges ``(E, 2)`` with i < j, lexicographically sorted.
 
@@ -71,18 +78,8 @@ def gabriel_edges(positions: np.ndarray) -> np.ndarray:
     the O(N log N) Delaunay path (:func:`gabriel_edges_delaunay`). Both apply the definition's
     test, so they give the same edges.
     """
-    p = _check_positions(positions)
-    n = len(p)
-    if n > DENSE_MAX_N:
-        return gabriel_edges_delaunay(p)
-    if len(np.unique(p, axis=0)) < n:
-        raise ValueError("two robots share the same position")
-    i, j = np.triu_indices(n, 1)  # lexicographic order
-    blocked = _in_closed_disc(p, i[:, None], j[:, None], np.arange(n)[None, :])  # (pairs, N)
-    blocked[np.arange(len(i)), i] = False  # a pair's own ends do not block it
-    blocked[np.arange(len(i)), j] = False
-    keep = ~blocked.any(axis=1)
-    return np.stack([i[keep], j[keep]], axis=1).astype(np.int64)
+    p = _distinct_positions(positions)
+    return _dense_edges(p) if len(p) <= DENSE_MAX_N else _delaunay_edges(p)
 
 
 def gabriel_edges_delaunay(positions: np.ndarray) -> np.ndarray:
@@ -91,12 +88,22 @@ def gabriel_edges_delaunay(positions: np.ndarray) -> np.ndarray:
     A Delaunay edge is a Gabriel edge iff the vertices opposite it in its (one or two) adjacent
     triangles lie outside its closed diametral disc.
     """
-    p = _check_positions(positions)
+    return _delaunay_edges(_distinct_positions(positions))
+
+
+def _dense_edges(p: np.ndarray) -> np.ndarray:
+    i, j = np.triu_indices(len(p), 1)  # lexicographic order
+    blocked = _in_closed_disc(p, i[:, None], j[:, None], np.arange(len(p))[None, :])  # (pairs, N)
+    blocked[np.arange(len(i)), i] = False  # a pair's own ends do not block it
+    blocked[np.arange(len(i)), j] = False
+    keep = ~blocked.any(axis=1)
+    return np.stack([i[keep], j[keep]], axis=1).astype(np.int64)
+
+
+def _delaunay_edges(p: np.ndarray) -> np.ndarray:
     n = len(p)
     if n < 2:
         return np.zeros((0, 2), dtype=np.int64)
-    if len(np.unique(p, axis=0)) < n:
-        raise ValueError("two robots share the same position")
     tri = _candidate_triangles(p)
     if tri is None:  # collinear: consecutive points along the line
         centred = p - p.mean(axis=0)
