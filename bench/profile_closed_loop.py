@@ -8,6 +8,7 @@ modules since changed needs those too) for a before/after.
 
 import argparse
 import importlib.util
+import inspect
 import sys
 import time
 
@@ -29,12 +30,12 @@ if args.lidar_source:
     spec.loader.exec_module(mod)
     other = mod.Lidar(mod.LidarConfig())
 
+    takes_boxes = "boxes" in inspect.signature(other.occupancy_maps).parameters
+
     class _Adapter:  # versions before 955ce70 took no bounding boxes
         def occupancy_maps(self, client, pos, head, rng, ground, boxes=None):
-            try:
-                return other.occupancy_maps(client, pos, head, rng, ground, boxes)
-            except TypeError:
-                return other.occupancy_maps(client, pos, head, rng, ground)
+            extra = (boxes,) if takes_boxes else ()
+            return other.occupancy_maps(client, pos, head, rng, ground, *extra)
 
     env.lidar = _Adapter()
 policy = load_policy("triangulation", fast=True)
