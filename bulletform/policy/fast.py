@@ -1,7 +1,8 @@
 """Fast inference for :class:`~bulletform.policy.model.FormationPolicy` with the same outputs.
 
 fp32 path: batch-norm folded into the preceding convolutions (exact algebra, rounding only),
-max-pool before ReLU where a block has both (bit-identical), channels-last memory format and
+max-pool before ReLU where a block has both (bit-identical), the first block of 0/1 maps by
+table lookup (:class:`BinaryMapBlock`, bit-identical), channels-last memory format and
 ``torch.inference_mode``; outputs equal eager within 1e-4.
 ``bf16=True`` additionally runs under bfloat16 autocast (faster on CPUs with AMX/AVX-512 bf16;
 its action error against fp32 is measured by ``make bench``).
@@ -15,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from bulletform.policy.binary_map import BinaryMapBlock
 from bulletform.policy.model import FormationPolicy, gso_to_edge_index
 
 
@@ -51,6 +53,9 @@ class FastPolicy:
         self.model = fused_copy(model).to(memory_format=torch.channels_last)
         for p in self.model.parameters():
             p.requires_grad_(False)
+        if not bf16:
+            blocks = self.model.encoder.blocks
+            blocks[0] = BinaryMapBlock(blocks[0])
         self.bf16 = bf16
 
     def act(self, occupancy: np.ndarray, gso: np.ndarray) -> np.ndarray:
