@@ -165,6 +165,8 @@ class FormationEnvBase(gym.Env):
             raise RuntimeError("call reset() before step()")
         a = self._check_action(action)
         self.world.set_wheel_speeds(a * self.max_wheel_speed)
+        if self.observe:  # the LIDAR's random draws overlap the physics (same numbers)
+            self.lidar.prefetch_draws(self.np_random, self.num_robots)
         self.world.step()
         self._steps += 1
         obs, info = self._observe()

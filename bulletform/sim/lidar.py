@@ -27,6 +27,7 @@ import pybullet as p
 from bulletform.constants import FOOTPRINT_RADIUS_M, LIDAR_HEIGHT_M, ROBOT_TOP_M
 from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, cell_indices, occupancy_maps
 from bulletform.sim.culling_kernel import candidate_links, leave_links, shape_table
+from bulletform.sim.draw_ahead import DrawAhead
 
 MAX_RAYS_PER_BATCH = 16383  # rayTestBatch loses/mangles results at 16384
 
@@ -165,6 +166,7 @@ class Lidar:
             ground = np.where(el < 0, c.height_m / np.sin(-el), np.inf)
         self._ground_end = np.minimum(self._end, ground)
         self.last_counts: dict[str, int] = {}  # rays per pass of the last skipping map build
+        self._draws = DrawAhead(self._draw)
 
     # ---- which rays to cast -------------------------------------------------------------
     def _pair_rectangles(self, positions: np.ndarray, headings: np.ndarray, boxes: BodyBoxes):
@@ -368,7 +370,15 @@ class Lidar:
             frac[a:b] = [r[2] for r in res]
         return ids, frac
 
-    def _draws(self, rng: np.random.Generator, n: int):
+    def prefetch_draws(self, rng: np.random.Generator, n: int) -> None:
+        """Start drawing the next scan's noise and dropout (for ``n`` robots, from ``rng``) in a
+        worker thread, e.g. while the physics steps; the scan then uses them if ``rng`` has not
+        moved since (:class:`~bulletform.sim.draw_ahead.DrawAhead`), so the maps and the random
+        stream are the same as without."""
+        if self.config.noise_std_m > 0 or self.config.dropout > 0:
+            self._draws.start(rng, n)
+
+    def _draw(self, rng: np.random.Generator, n: int):
         """Range noise ``(n, rays_per_scan)`` m (None when off) and dropout keep mask (None when off),
         drawn for every ray of the full scan."""
         c = self.config

@@ -1,0 +1,61 @@
+"""Random draws made ahead of time in a worker thread, with the same numbers and generator state.
+
+:class:`DrawAhead` runs ``draw(rng, n)`` on a copy of ``rng`` while the caller does other work
+(numpy releases the GIL while it fills arrays); the next call with a generator in the copied state
+takes the result and moves the generator on as the draws would have. Anything else is drawn afresh.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import numpy as np
+
+_workers: dict[int, ThreadPoolExecutor] = {}  # one worker thread per process (forks get their own)
+_workers_lock = threading.Lock()
+
+
+def _worker() -> ThreadPoolExecutor:
+    pid = os.getpid()
+    with _workers_lock:
+        if pid not in _workers:
+            _workers[pid] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="draw-ahead")
+        return _workers[pid]
+
+
+class DrawAhead:
+    """``ahead(rng, n)`` returns ``draw(rng, n)``; ``ahead.start(rng, n)`` begins that call early.
+
+    Exact by construction: a started draw is used only if, when it is asked for, ``rng`` is in
+    the state it was started from (same process, same ``n``), so the numbers are the ones a
+    direct call would draw; ``rng`` is then set to the state the draw left its copy in. Only
+    PCG64 generators (numpy's and Gymnasium's default) are drawn ahead; others draw directly.
+    """
+
+    def __init__(self, draw):
+        self.draw = draw
+        self._pending: tuple | None = None  # (pid, n, state before, copy, future)
+        self.hits = 0  # draws served from a started draw (for tests and profiling)
+
+    def start(self, rng: np.random.Generator, n: int) -> None:
+        self._pending = None
+        if type(rng.bit_generator) is not np.random.PCG64:
+            return
+        state = rng.bit_generator.state
+        copy = np.random.Generator(np.random.PCG64())
+        copy.bit_generator.state = state
+        future: Future = _worker().submit(self.draw, copy, n)
+        self._pending = (os.getpid(), n, state, copy, future)
+
+    def __call__(self, rng: np.random.Generator, n: int):
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pid, pn, state, copy, future = pending
+            if pid == os.getpid() and pn == n and rng.bit_generator.state == state:
+                result = future.result()
+                rng.bit_generator.state = copy.bit_generator.state
+                self.hits += 1
+                return result
+        return self.draw(rng, n)
