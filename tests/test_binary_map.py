@@ -116,6 +116,10 @@ def test_first_use_check_rejects_a_table_one_ulp_off(fused):
 def test_wrapping_anything_else_is_refused(fused):
     with pytest.raises(ValueError, match="BinaryMapBlock wraps"):
         BinaryMapBlock(fused.encoder.blocks[1])  # 32 input channels, no pool
+    unfused = FormationPolicy().eval().encoder.blocks[0]  # batch-norm still there, ReLU first
+    assert not BinaryMapBlock.fits(unfused) and BinaryMapBlock.fits(fused.encoder.blocks[0])
+    bf16 = FastPolicy(FormationPolicy().eval(), bf16=True)
+    assert not isinstance(bf16.model.encoder.blocks[0], BinaryMapBlock)
 
 
 def test_fast_policy_with_lookup_acts_as_without(rng):

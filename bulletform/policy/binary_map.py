@@ -25,15 +25,28 @@ class BinaryMapBlock(nn.Module):
     occupied cell. The result equals the wrapped block's to the last bit
     (``tests/test_binary_map.py``; each new shape is also checked once on a random batch).
     Inputs that are not 0/1, are fuller than ``MAX_OCCUPIED_SHARE``, too small to hold the 512
-    patterns, or seen with autograd or autocast on go through the wrapped block. The wrapped
-    convolution's weights must not change after the first call (the tables are cached).
+    patterns, not float32 on the CPU, or seen with autograd or autocast on go through the wrapped
+    block. The wrapped convolution's weights must not change after the first call (the tables
+    are cached).
     """
 
     def __init__(self, block: nn.Sequential):
         super().__init__()
-        conv = block[0]
-        pool = block[2] if len(block) == 4 else None
-        if not (
+        if not self.fits(block):
+            raise ValueError(
+                "BinaryMapBlock wraps conv 3x3 (1 input channel, stride 1, pad 1) → max-pool 2 → ReLU"
+            )
+        self.block = block
+        self._tables: dict[tuple[int, int, int], np.ndarray] = {}
+
+    @staticmethod
+    def fits(block: nn.Module) -> bool:
+        """Whether ``block`` is conv 3x3 (1 input channel, stride 1, pad 1) → Identity (batch-norm
+        folded away, :func:`~bulletform.policy.fast.fused_copy`) → max-pool 2 → ReLU."""
+        if not isinstance(block, nn.Sequential) or len(block) != 4:
+            return False
+        conv, pool = block[0], block[2]
+        return (
             isinstance(conv, nn.Conv2d)
             and conv.in_channels == 1
             and conv.groups == 1
@@ -42,6 +55,7 @@ class BinaryMapBlock(nn.Module):
             and conv.padding == (1, 1)
             and conv.dilation == (1, 1)
             and conv.padding_mode == "zeros"
+            and isinstance(block[1], nn.Identity)
             and isinstance(pool, nn.MaxPool2d)
             and pool.kernel_size in (2, (2, 2))
             and pool.stride in (2, (2, 2))
@@ -49,12 +63,7 @@ class BinaryMapBlock(nn.Module):
             and pool.dilation in (1, (1, 1))
             and not pool.ceil_mode
             and isinstance(block[3], nn.ReLU)
-        ):
-            raise ValueError(
-                "BinaryMapBlock wraps conv 3x3 (1 input channel, stride 1, pad 1) → max-pool 2 → ReLU"
-            )
-        self.block = block
-        self._tables: dict[tuple[int, int, int], np.ndarray] = {}
+        )
 
     def table(self, b: int, h: int, w: int) -> np.ndarray | None:
         """``(512, C)`` float32: the convolution's output, in a ``(b, 1, h, w)`` call, at a cell
@@ -97,6 +106,7 @@ class BinaryMapBlock(nn.Module):
             or c != 1
             or (h // 3) * (w // 3) < 512
             or x.dtype != torch.float32
+            or x.device.type != "cpu"
         ):
             return self.block(x)
         maps = x.detach().numpy()[:, 0]

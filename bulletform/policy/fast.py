@@ -53,8 +53,8 @@ class FastPolicy:
         self.model = fused_copy(model).to(memory_format=torch.channels_last)
         for p in self.model.parameters():
             p.requires_grad_(False)
-        if not bf16:
-            blocks = self.model.encoder.blocks
+        blocks = self.model.encoder.blocks
+        if not bf16 and BinaryMapBlock.fits(blocks[0]):
             blocks[0] = BinaryMapBlock(blocks[0])
         self.bf16 = bf16
 
