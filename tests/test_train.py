@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -22,8 +23,8 @@ def train(cfg, run_dir, resume=False):
         t.close()
 
 
-def run(tmp, episodes, resume=False):
-    train(load_config(SMOKE, [f"episodes={episodes}", "threads=1"]), tmp, resume)
+def run(tmp, episodes, resume=False, sets=()):
+    train(load_config(SMOKE, [f"episodes={episodes}", "threads=1", *sets]), tmp, resume)
 
 
 def test_smoke_run_writes_checkpoint_policy_and_tensorboard(tmp_path):
@@ -37,15 +38,34 @@ def test_smoke_run_writes_checkpoint_policy_and_tensorboard(tmp_path):
     assert pol.task == "triangulation"
 
 
-def test_resume_gives_identical_weights(tmp_path):
-    run(tmp_path / "straight", 4)
-    run(tmp_path / "split", 2)
-    run(tmp_path / "split", 4, resume=True)
+@pytest.mark.parametrize("bf16", ["true", "false"])  # false: the learner acts through FastPolicy
+def test_resume_gives_identical_weights(tmp_path, bf16):
+    sets = [f"bf16={bf16}"]
+    run(tmp_path / "straight", 4, sets=sets)
+    run(tmp_path / "split", 2, sets=sets)
+    run(tmp_path / "split", 4, resume=True, sets=sets)
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
     b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
     assert a["dataset_count"] == b["dataset_count"]
     for k in a["policy"]:
         assert torch.equal(a["policy"][k], b["policy"][k]), k
+
+
+def test_fp32_learner_acts_as_the_eager_network(tmp_path):
+    from bulletform.policy.fast import FastPolicy
+
+    t = DaggerTrainer(load_config(SMOKE, ["bf16=false", "threads=1"]), tmp_path / "r")
+    try:
+        torch.manual_seed(2)
+        for p in t.model.parameters():  # not the zero-ish init: a network with real outputs
+            p.data.normal_(0.0, 0.05)
+        obs, _ = t.start(1)
+        fast = FastPolicy(t.model)
+        eager = t._learner_actions(obs)
+        assert np.abs(eager).max() > 0.05
+        np.testing.assert_allclose(t._learner_actions(obs, fast), eager, atol=1e-4)
+    finally:
+        t.close()
 
 
 def test_resume_drops_partial_episode_data(tmp_path):
@@ -393,7 +413,7 @@ def test_in_training_hold_evaluation_matches_a_direct_hold_trial(tmp_path):
     # the hold test of the saved policy, run here by hand on the evaluation's first start
     held = run_trial(
         "triangulation",
-        load_policy(tmp_path / "r" / "policy.pt"),
+        load_policy(tmp_path / "r" / "policy.pt", fast=True),  # the path evaluation runs
         5,
         10_000_000,
         2.0,

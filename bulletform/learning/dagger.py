@@ -31,6 +31,7 @@ from bulletform.policy.checkpoint import (
     resolve,
     save_policy,
 )
+from bulletform.policy.fast import FastPolicy
 from bulletform.policy.model import FormationPolicy, PolicyConfig, gso_to_edge_index
 
 CHECKPOINT = "checkpoint.pt"
@@ -206,7 +207,11 @@ class DaggerTrainer:
         }
 
     # ---- Algorithm 1 ------------------------------------------------------------------
-    def _learner_actions(self, obs) -> np.ndarray:
+    def _learner_actions(self, obs, fast: FastPolicy | None = None) -> np.ndarray:
+        """The learner's actions: ``fast`` (a :class:`FastPolicy` of the current weights, equal
+        to eval-mode eager within 1e-4) if given, else the eager model (bf16 runs)."""
+        if fast is not None:
+            return fast.act(obs["occupancy"], obs["gso"])
         self.model.eval()
         with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.bf16):
             out = self.model(
@@ -251,6 +256,7 @@ class DaggerTrainer:
         learner_share = []
         skipped = 0
         t = 0.0
+        fast = None if cfg.bf16 else FastPolicy(self.model)  # the weights are fixed until update()
         for k in range(steps):
             expert = info["expert_action"]
             if k % stride == 0:
@@ -260,7 +266,7 @@ class DaggerTrainer:
                     self.data.append(obs["occupancy"], obs["gso"], expert)
             follow_expert = rng.random(self.n) < beta
             if not follow_expert.all():
-                action = np.where(follow_expert[:, None], expert, self._learner_actions(obs))
+                action = np.where(follow_expert[:, None], expert, self._learner_actions(obs, fast))
             else:
                 action = expert
             learner_share.append(1.0 - follow_expert[self.mobile].mean())
@@ -309,7 +315,9 @@ class DaggerTrainer:
 
     def evaluate(self, episode: int) -> dict:
         cfg = self.cfg
-        policy = Policy(self.model.eval(), {"task": cfg.task, "env_kwargs": self.env_kwargs})
+        policy = Policy(  # the fused fp32 path that `evaluate` runs (a copy: training goes on)
+            self.model.eval(), {"task": cfg.task, "env_kwargs": self.env_kwargs}, fast=True
+        )
         sizes = [self.n] + ([cfg.eval_other_num_robots] if cfg.task == "triangulation" else [])
         modes = {"": 0.0}  # tag prefix -> hand-over time (0: the policy drives from the start)
         if cfg.eval_handover_s > 0:
