@@ -7,8 +7,8 @@ import numpy as np
 from bulletform.sim.draw_ahead import DrawAhead
 
 
-def draw(rng, n):
-    return rng.standard_normal((n, 7)), rng.random((n, 3)) < 0.5
+def draw(rng, n, scale=1.0):
+    return scale * rng.standard_normal((n, 7)), rng.random((n, 3)) < 0.5
 
 
 def test_a_started_draw_is_the_direct_draw_and_moves_the_generator_as_it_would():
@@ -23,7 +23,7 @@ def test_a_started_draw_is_the_direct_draw_and_moves_the_generator_as_it_would()
 
 
 def test_a_stale_start_is_dropped():
-    """If the generator moved, or the size changed, since the start, the call draws afresh."""
+    """If the generator moved, or the arguments changed, since the start, the call draws afresh."""
     ahead = DrawAhead(draw)
     rng, twin = np.random.default_rng(8), np.random.default_rng(8)
     ahead.start(rng, 4)
@@ -31,6 +31,8 @@ def test_a_stale_start_is_dropped():
     assert np.array_equal(ahead(rng, 4)[0], draw(twin, 4)[0])
     ahead.start(rng, 4)
     assert np.array_equal(ahead(rng, 6)[0], draw(twin, 6)[0])  # another team size
+    ahead.start(rng, 4, 1.0)
+    assert np.array_equal(ahead(rng, 4, 0.5)[0], draw(twin, 4, 0.5)[0])  # another argument
     assert ahead.hits == 0 and rng.bit_generator.state == twin.bit_generator.state
 
 
@@ -69,7 +71,7 @@ def test_env_maps_and_stream_are_the_same_with_and_without_drawing_ahead():
         for _ in range(12):
             obs, _, _, _, info = env.step(info["expert_action"])
             maps.append(obs["occupancy"])
-        out = np.array(maps), env.np_random.bit_generator.state, env.lidar._draws.hits
+        out = np.array(maps), env.np_random.bit_generator.state, env.lidar._ahead.hits
         env.close()
         return out
 

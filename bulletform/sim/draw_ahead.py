@@ -1,8 +1,9 @@
 """Random draws made ahead of time in a worker thread, with the same numbers and generator state.
 
-:class:`DrawAhead` runs ``draw(rng, n)`` on a copy of ``rng`` while the caller does other work
-(numpy releases the GIL while it fills arrays); the next call with a generator in the copied state
-takes the result and moves the generator on as the draws would have. Anything else is drawn afresh.
+:class:`DrawAhead` runs ``draw(rng, *args)`` on a copy of ``rng`` while the caller does other
+work (numpy releases the GIL while it fills arrays); the next call with the same arguments and a
+generator in the copied state takes the result and moves the generator on as the draws would
+have. Anything else is drawn afresh.
 """
 
 from __future__ import annotations
@@ -26,36 +27,37 @@ def _worker() -> ThreadPoolExecutor:
 
 
 class DrawAhead:
-    """``ahead(rng, n)`` returns ``draw(rng, n)``; ``ahead.start(rng, n)`` begins that call early.
+    """``ahead(rng, *args)`` returns ``draw(rng, *args)``; ``ahead.start(rng, *args)`` begins
+    that call early. ``draw`` must depend on nothing but its arguments.
 
     Exact by construction: a started draw is used only if, when it is asked for, ``rng`` is in
-    the state it was started from (same process, same ``n``), so the numbers are the ones a
-    direct call would draw; ``rng`` is then set to the state the draw left its copy in. Only
-    PCG64 generators (numpy's and Gymnasium's default) are drawn ahead; others draw directly.
+    the state it was started from and ``args`` are equal (same process), so the numbers are the
+    ones a direct call would draw; ``rng`` is then set to the state the draw left its copy in.
+    Only PCG64 generators (numpy's and Gymnasium's default) are drawn ahead; others draw directly.
     """
 
     def __init__(self, draw):
         self.draw = draw
-        self._pending: tuple | None = None  # (pid, n, state before, copy, future)
+        self._pending: tuple | None = None  # (pid, args, state before, copy, future)
         self.hits = 0  # draws served from a started draw (for tests and profiling)
 
-    def start(self, rng: np.random.Generator, n: int) -> None:
+    def start(self, rng: np.random.Generator, *args) -> None:
         self._pending = None
         if type(rng.bit_generator) is not np.random.PCG64:
             return
         state = rng.bit_generator.state
         copy = np.random.Generator(np.random.PCG64())
         copy.bit_generator.state = state
-        future: Future = _worker().submit(self.draw, copy, n)
-        self._pending = (os.getpid(), n, state, copy, future)
+        future: Future = _worker().submit(self.draw, copy, *args)
+        self._pending = (os.getpid(), args, state, copy, future)
 
-    def __call__(self, rng: np.random.Generator, n: int):
+    def __call__(self, rng: np.random.Generator, *args):
         pending, self._pending = self._pending, None
         if pending is not None:
-            pid, pn, state, copy, future = pending
-            if pid == os.getpid() and pn == n and rng.bit_generator.state == state:
+            pid, started_args, state, copy, future = pending
+            if pid == os.getpid() and started_args == args and rng.bit_generator.state == state:
                 result = future.result()
                 rng.bit_generator.state = copy.bit_generator.state
                 self.hits += 1
                 return result
-        return self.draw(rng, n)
+        return self.draw(rng, *args)

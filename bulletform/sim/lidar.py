@@ -166,7 +166,7 @@ class Lidar:
             ground = np.where(el < 0, c.height_m / np.sin(-el), np.inf)
         self._ground_end = np.minimum(self._end, ground)
         self.last_counts: dict[str, int] = {}  # rays per pass of the last skipping map build
-        self._draws = DrawAhead(self._draw)
+        self._ahead = DrawAhead(self._draw)  # the noise draws, made while the physics steps
 
     # ---- which rays to cast -------------------------------------------------------------
     def _pair_rectangles(self, positions: np.ndarray, headings: np.ndarray, boxes: BodyBoxes):
@@ -376,12 +376,15 @@ class Lidar:
         moved since (:class:`~bulletform.sim.draw_ahead.DrawAhead`), so the maps and the random
         stream are the same as without."""
         if self.config.noise_std_m > 0 or self.config.dropout > 0:
-            self._draws.start(rng, n)
+            self._ahead.start(rng, n, self.config)
 
-    def _draw(self, rng: np.random.Generator, n: int):
+    def _draws(self, rng: np.random.Generator, n: int):
         """Range noise ``(n, rays_per_scan)`` m (None when off) and dropout keep mask (None when off),
-        drawn for every ray of the full scan."""
-        c = self.config
+        drawn for every ray of the full scan (ahead of time if :meth:`prefetch_draws` started them)."""
+        return self._ahead(rng, n, self.config)
+
+    def _draw(self, rng: np.random.Generator, n: int, c: LidarConfig):
+        """:meth:`_draws` with config ``c``."""
         noise = None
         if c.noise_std_m > 0:
             noise = rng.standard_normal((n, self.rays_per_scan))
