@@ -232,6 +232,7 @@ def bench_closed_loop(steps: int, repeats: int) -> dict:
         "repeats": repeats,
         "sim_s_per_wall_s": {},
         "expert_sim_s_per_wall_s": {},
+        "runs": {},  # every run's rate, "<key>/<N>" -> list (the machine's noise, in the open)
     }
     for n in (5, 9, 20):
         for key, observe in (("sim_s_per_wall_s", True), ("expert_sim_s_per_wall_s", False)):
@@ -248,7 +249,14 @@ def bench_closed_loop(steps: int, repeats: int) -> dict:
                 finally:
                     env.close()
             out[key][str(n)] = float(np.median(rates))
+            out["runs"][f"{key}/{n}"] = [float(r) for r in rates]
     return out
+
+
+def _span(closed_loop: dict, key: str, n: str) -> str:
+    """``lo–hi`` of a closed-loop figure's runs."""
+    runs = closed_loop["runs"][f"{key}/{n}"]
+    return f"{min(runs):.2f}–{max(runs):.2f}"
 
 
 def main(argv=None) -> int:
@@ -343,7 +351,8 @@ def main(argv=None) -> int:
             (
                 f"closed loop N={n} sim s / wall s",
                 f"learned {C['sim_s_per_wall_s'][n]:.2f}",
-                f"expert {C['expert_sim_s_per_wall_s'][n]:.2f}",
+                f"expert {C['expert_sim_s_per_wall_s'][n]:.2f}; runs {_span(C, 'sim_s_per_wall_s', n)}"
+                f" and {_span(C, 'expert_sim_s_per_wall_s', n)}",
             )
             for n in ("5", "9", "20")
         ],

@@ -3,13 +3,15 @@ nest as exact culling requires (timings are reported by the benchmark, never ass
 
 import json
 
+import numpy as np
+
 from bulletform import bench
 
 
 def test_bench_writes_the_issue_keys(tmp_path, capsys):
     out = tmp_path / "results.json"
     assert (
-        bench.main(["--out", str(out), "--reps", "1", "--steps", "2", "--loop-repeats", "1"]) == 0
+        bench.main(["--out", str(out), "--reps", "1", "--steps", "2", "--loop-repeats", "2"]) == 0
     )
     res = json.loads(out.read_text())
     lidar = res["lidar"]
@@ -46,5 +48,8 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     loop = res["closed_loop"]
     for key in ("sim_s_per_wall_s", "expert_sim_s_per_wall_s"):
         assert set(loop[key]) == {"5", "9", "20"} and min(loop[key].values()) > 0
+        for n, median in loop[key].items():  # the median is of the recorded runs
+            runs = loop["runs"][f"{key}/{n}"]
+            assert len(runs) == 2 and median == float(np.median(runs))
     assert res["machine"]["cores"] >= 1 and res["machine"]["torch"]
     assert "closed loop N=9" in capsys.readouterr().out
