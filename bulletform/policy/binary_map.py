@@ -95,7 +95,8 @@ class BinaryMapBlock(nn.Module):
         x = torch.from_numpy(maps).unsqueeze(1).contiguous(memory_format=torch.channels_last)
         with torch.inference_mode():
             want = self.block(x)
-        got = _pool_patterns(maps, table, np.empty((b, h // 2, w // 2, table.shape[1]), np.float32))
+        got = np.empty((b, h // 2, w // 2, table.shape[1]), np.float32)
+        _pool_patterns(maps, table, got, maps.size)
         return bool(torch.equal(torch.from_numpy(got).permute(0, 3, 1, 2), want))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -110,52 +111,44 @@ class BinaryMapBlock(nn.Module):
         ):
             return self.block(x)
         maps = x.detach().numpy()[:, 0]
-        if _occupied_if_binary(maps, int(MAX_OCCUPIED_SHARE * maps.size)) < 0:
-            return self.block(x)
         t = self.table(b, h, w)
         if t is None:
             return self.block(x)
         out = np.empty((b, h // 2, w // 2, t.shape[1]), dtype=np.float32)
-        _pool_patterns(maps, t, out)
+        if not _pool_patterns(maps, t, out, int(MAX_OCCUPIED_SHARE * maps.size)):
+            return self.block(x)  # not 0/1, or so full that the convolution is cheaper
         return torch.from_numpy(out).permute(0, 3, 1, 2)  # (B, C, H/2, W/2), channels-last strides
 
 
 @njit(cache=True)
-def _occupied_if_binary(maps, limit):
-    """Number of ones in ``maps``, or -1 if an entry is neither 0 nor 1 or there are more than ``limit``."""
-    n = 0
-    for v in maps.ravel():
-        if v != 0:
-            if v != 1:
-                return -1
-            n += 1
-            if n > limit:
-                return -1
-    return n
-
-
-@njit(cache=True)
-def _pool_patterns(maps, table, out):
-    """``out (B, H//2, W//2, C)`` = ReLU(2x2 max-pool of the pattern outputs ``table[code]``)."""
+def _pool_patterns(maps, table, out, limit):
+    """``out (B, H//2, W//2, C)`` = ReLU(2x2 max-pool of the pattern outputs ``table[code]``).
+    False (``out`` not written) if an entry of ``maps`` is neither 0 nor 1 or more than ``limit``
+    are 1."""
     b, h, w = maps.shape
     ph, pw, nc = out.shape[1], out.shape[2], out.shape[3]
-    flat = out.reshape(b * ph * pw, nc)
-    empty = np.maximum(table[0], np.float32(0.0))
-    for k in range(b * ph * pw):  # windows away from occupied cells see the empty pattern only
-        for ch in range(nc):
-            flat[k, ch] = empty[ch]
     busy = np.zeros(b * ph * pw, dtype=np.bool_)
     todo = []
+    occupied = 0
     for r in range(b):
         for y in range(h):
             for x in range(w):
-                if maps[r, y, x] != 0:  # its neighbours lie in windows (y -+ 1) // 2, (x -+ 1) // 2
+                v = maps[r, y, x]
+                if v != 0:  # its neighbours lie in windows (y -+ 1) // 2, (x -+ 1) // 2
+                    occupied += 1
+                    if v != 1 or occupied > limit:
+                        return False
                     for i in range(max(y - 1, 0) // 2, min((y + 1) // 2, ph - 1) + 1):
                         for j in range(max(x - 1, 0) // 2, min((x + 1) // 2, pw - 1) + 1):
                             k = (r * ph + i) * pw + j
                             if not busy[k]:
                                 busy[k] = True
                                 todo.append(k)
+    flat = out.reshape(b * ph * pw, nc)
+    empty = np.maximum(table[0], np.float32(0.0))
+    for k in range(b * ph * pw):  # windows away from occupied cells see the empty pattern only
+        for ch in range(nc):
+            flat[k, ch] = empty[ch]
     for k in todo:
         r, rest = divmod(k, ph * pw)
         i, j = divmod(rest, pw)
@@ -171,4 +164,4 @@ def _pool_patterns(maps, table, out):
                 for ch in range(nc):
                     if table[code, ch] > flat[k, ch]:
                         flat[k, ch] = table[code, ch]
-    return out
+    return True
