@@ -131,6 +131,7 @@ def test_fast_policy_with_lookup_acts_as_without(rng):
     fast = policy._fast[0]
     assert isinstance(fast.model.encoder.blocks[0], BinaryMapBlock)
     plain = FastPolicy(policy.model)
+    plain.model.encoder.blocks = plain.model.encoder.blocks.blocks  # no tiles either
     plain.model.encoder.blocks[0] = plain.model.encoder.blocks[0].block
     env = FormationEnv(num_robots=6)
     obs, _ = env.reset(seed=11)
