@@ -92,7 +92,8 @@ def test_tiles_equal_the_plain_blocks_to_the_last_bit(blocks, rng, b, crops_roun
 
 
 @pytest.mark.parametrize("tile", [2, 4, 6, 8, 16])
-def test_any_tile_size_gives_the_same_output(blocks, rng, tile):
+def test_any_tile_size_gives_the_same_output(blocks, rng, tile, monkeypatch):
+    monkeypatch.setattr(tiled_module, "MAX_BUSY_SHARE", 1.0)  # large tiles are mostly busy
     x = as_input(disc_maps(rng, 3, robots=6))
     tiled = TiledBlocks(blocks, tile=tile)
     with torch.inference_mode():
@@ -178,3 +179,16 @@ def test_fast_policy_tiles_and_acts_as_the_plain_blocks():
         env.close()
     assert fast.model.encoder.blocks.tiles_run > 0
     assert not isinstance(FastPolicy(policy.model, bf16=True).model.encoder.blocks, TiledBlocks)
+
+
+def test_maps_full_of_scattered_cells_convolve_whole(blocks, rng, monkeypatch):
+    """Uniformly scattered cells make most tiles busy, where crops cost more than the map: the
+    block convolves whole (same output), unless the share limit is lifted."""
+    x = as_input((rng.random((4, 100, 100)) < 0.02).astype(np.float32))
+    tiled = TiledBlocks(blocks)
+    with torch.inference_mode():
+        assert torch.equal(tiled(x), tiled.plain(x))
+        assert tiled.tiles_run == 0
+        monkeypatch.setattr(tiled_module, "MAX_BUSY_SHARE", 1.0)
+        assert torch.equal(tiled(x), tiled.plain(x))
+    assert tiled.tiles_run > 0

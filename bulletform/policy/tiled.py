@@ -15,6 +15,7 @@ from numba import njit
 from torch import nn
 
 TILE = 4  # output tile side (cells) of a tiled block: even, so 2x2 pooling windows stay whole
+MAX_BUSY_SHARE = 0.35  # above this share of tiles to convolve a block convolves the whole map
 
 
 def tileable(block: nn.Module) -> bool:
@@ -67,7 +68,8 @@ class TiledBlocks(nn.Module):
     convolution of a crop rounds as it does in the whole map: true of the oneDNN kernels here
     (``tests/test_tiled.py``), and checked once for each new input shape on its first input, after
     which a shape that did not reproduce always runs the plain blocks. Inputs with autograd or
-    autocast on, or not float32 on the CPU, run the plain blocks too. The blocks' weights must not
+    autocast on, or not float32 on the CPU, run the plain blocks too, and so does a block with
+    more than ``MAX_BUSY_SHARE`` of its tiles to convolve (maps full of scattered cells). The blocks' weights must not
     change after the first call (the backgrounds are cached).
     """
 
@@ -147,6 +149,8 @@ class TiledBlocks(nn.Module):
         xn = x.permute(0, 2, 3, 1).contiguous().numpy()  # (B, H, W, C); a view if channels-last
         ys, xs = tile_origins(h, t).numpy(), tile_origins(w, t).numpy()
         todo = _busy_tiles(xn, bg_in[0].numpy(), ys, xs, t)
+        if len(todo) > MAX_BUSY_SHARE * b * len(ys) * len(xs):
+            return block(x)  # crops (with their halos) would cost more than the whole map
         out = bg_out.repeat(b, 1, 1, 1)  # (B, Ho, Wo, C_out), a copy
         self.tiles_run += len(todo)
         if len(todo):
