@@ -192,10 +192,21 @@ def bench_policy(reps: int) -> dict:
     model = FormationPolicy().eval()
     fast, fast16 = FastPolicy(model), FastPolicy(model, bf16=True)
     rng = np.random.default_rng(0)
-    out = {"ms_per_robot_step": {}, "fast_ms_per_robot_step": {}, "bf16_ms_per_robot_step": {}}
+    out = {
+        "maps": "LIDAR maps and Gabriel graph of a team after 20 expert steps from seed 0",
+        "ms_per_robot_step": {},
+        "fast_ms_per_robot_step": {},
+        "bf16_ms_per_robot_step": {},
+        "random_maps": "uniform 2 % occupied cells (scattered, unlike LIDAR returns)",
+        "random_maps_fast_ms_per_robot_step": {},
+    }
     for n in (5, 9, 20):
-        occ = (rng.random((n, 100, 100)) < 0.02).astype(np.uint8)
-        gso = np.ones((n, n), np.float32) - np.eye(n, dtype=np.float32)
+        scattered = (rng.random((n, 100, 100)) < 0.02).astype(np.uint8)
+        complete = np.ones((n, n), np.float32) - np.eye(n, dtype=np.float32)
+        out["random_maps_fast_ms_per_robot_step"][str(n)] = (
+            1e3 * _median_time(lambda: fast.act(scattered, complete), reps) / n
+        )
+        occ, gso = _team_observation(n)
         out["ms_per_robot_step"][str(n)] = (
             1e3 * _median_time(lambda: model.act_batched(occ, gso), reps) / n
         )
@@ -213,6 +224,20 @@ def bench_policy(reps: int) -> dict:
     out["bf16_vs_eager"] = out["ms_per_robot_step"]["9"] / out["bf16_ms_per_robot_step"]["9"]
     out["threads"] = torch.get_num_threads()
     return out
+
+
+def _team_observation(n: int, steps: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """``occupancy, gso`` of an ``n``-robot team after ``steps`` expert steps from seed 0."""
+    from bulletform.envs import FormationEnv
+
+    env = FormationEnv(num_robots=n)
+    try:
+        obs, info = env.reset(seed=0)
+        for _ in range(steps):
+            obs, _, _, _, info = env.step(info["expert_action"])
+        return obs["occupancy"], obs["gso"]
+    finally:
+        env.close()
 
 
 def bench_closed_loop(steps: int, repeats: int) -> dict:
@@ -338,7 +363,8 @@ def main(argv=None) -> int:
             (
                 f"policy ms/robot-step N={n}",
                 f"eager {P['ms_per_robot_step'][n]:.2f}",
-                f"fast {P['fast_ms_per_robot_step'][n]:.2f}, bf16 {P['bf16_ms_per_robot_step'][n]:.2f}",
+                f"fast {P['fast_ms_per_robot_step'][n]:.2f}, bf16 {P['bf16_ms_per_robot_step'][n]:.2f}"
+                f"; fast on random maps {P['random_maps_fast_ms_per_robot_step'][n]:.2f}",
             )
             for n in ("5", "9", "20")
         ],

@@ -44,6 +44,7 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     )
     pol = res["policy"]
     assert set(pol["ms_per_robot_step"]) == {"5", "9", "20"}
+    assert set(pol["random_maps_fast_ms_per_robot_step"]) == {"5", "9", "20"}
     assert pol["fast_vs_eager"] > 0 and pol["fast_max_abs_error"] <= 1e-4
     loop = res["closed_loop"]
     for key in ("sim_s_per_wall_s", "expert_sim_s_per_wall_s"):
