@@ -425,3 +425,49 @@ def test_in_training_hold_evaluation_matches_a_direct_hold_trial(tmp_path):
     assert "formation_error" in ev["7"] and "hold_formation_error" in ev["7"]
     acc = EventAccumulator(str(tmp_path / "r")).Reload()
     assert {"eval/hold_formation_error_N5", "eval/formation_error_N5"} <= set(acc.Tags()["scalars"])
+
+
+def test_mirror_augment_reflects_maps_and_swaps_wheels_as_a_reflected_world_does(tmp_path):
+    """``mirrored`` by hand (one cell, one action), and against the environment: a 7-robot scene
+    and its reflection (y -> -y, heading -> -heading) give maps and expert labels that the
+    mirrored snapshot matches, to the physics-rounding tolerance of ``test_env``."""
+    import gymnasium as gym
+
+    from bulletform.learning.dagger import mirrored
+
+    maps = np.zeros((2, 3, 100, 100), np.uint8)
+    maps[:, 1, 40, 10] = 1
+    act = np.arange(12, dtype=np.float32).reshape(2, 3, 2)
+    m, a = mirrored(maps, act, np.array([False, True]))
+    assert m[1, 1, 40, 89] == 1 and m[1].sum() == 1 and np.array_equal(m[0], maps[0])
+    assert np.array_equal(a[1], act[1][:, ::-1]) and np.array_equal(a[0], act[0])
+    assert maps[1, 1, 40, 10] == 1 and act[1, 0, 0] == 6.0  # inputs untouched
+
+    envs = [
+        gym.make("bulletform/Formation-v0", num_robots=7, lidar={"noise_std_m": 0.0}).unwrapped
+        for _ in range(2)
+    ]
+    try:
+        _, info = envs[0].reset(seed=5)
+        pos, head = info["positions"], info["headings"]
+        o1, i1 = envs[0].reset(options={"positions": pos, "headings": head})
+        o2, i2 = envs[1].reset(options={"positions": pos * [1.0, -1.0], "headings": -head})
+    finally:
+        for e in envs:
+            e.close()
+    m, a = mirrored(o1["occupancy"][None], i1["expert_action"][None], np.array([True]))
+    assert o1["occupancy"].sum() > 100
+    assert (m[0] != o2["occupancy"]).sum() <= 0.02 * o1["occupancy"].sum()
+    np.testing.assert_allclose(a[0], i2["expert_action"], atol=1e-3)
+    assert np.abs(a[0] - i1["expert_action"]).max() > 0.05  # the swap mattered
+
+
+def test_mirror_augment_trains_and_resumes_identically(tmp_path):
+    sets = ["mirror_augment=true"]
+    run(tmp_path / "a", 4, sets=sets)
+    run(tmp_path / "b", 2, sets=sets)
+    run(tmp_path / "b", 4, resume=True, sets=sets)
+    run(tmp_path / "c", 4)
+    w = [load_policy(tmp_path / r / "policy.pt").model.state_dict() for r in "abc"]
+    assert all(torch.equal(w[0][k], w[1][k]) for k in w[0])
+    assert not all(torch.equal(w[0][k], w[2][k]) for k in w[0])  # the mirroring took part

@@ -67,6 +67,10 @@ class TrainConfig:
     hidden_start_share: float = 0.0
     """share of episodes (line, circle) whose random start is redrawn until some landmark lies in
     no mobile robot's map at t = 0 (about 36 % of the line's random starts are so); 0 = the paper"""
+    mirror_augment: bool = False
+    """mirror each mini-batch team with probability 1/2 (maps' columns reversed, left and right
+    wheel speeds swapped): the sensing, tasks and expert are mirror-symmetric (``test_env``), so
+    the mirrored label is the expert's for the mirrored world; default False = the paper"""
     gnn_hops: int = 1
     """k of the aggregation GNN: rounds of neighbour exchange per step (1 = the paper's one-hop)"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)

@@ -48,6 +48,16 @@ def _episode_seed(seed: int, episode: int) -> int:
     return (seed * 1_000_003 + episode) % (2**31)
 
 
+def mirrored(maps: np.ndarray, act: np.ndarray, flip: np.ndarray):
+    """Team snapshots ``maps (T, N, H, W)``, ``act (T, N, 2)`` with the teams where ``flip (T,)``
+    is True reflected left-right: every map's columns reversed (body-frame y -> -y) and the two
+    wheel speeds swapped. New arrays; the Gabriel graph of a reflected team is the same."""
+    maps, act = maps.copy(), act.copy()
+    maps[flip] = maps[flip][..., ::-1]
+    act[flip] = act[flip][..., ::-1]
+    return maps, act
+
+
 class _StopFlag:
     """Set by SIGINT/SIGTERM; the trainer finishes the current episode's checkpoint and stops."""
 
@@ -297,6 +307,8 @@ class DaggerTrainer:
         for _ in range(cfg.updates_per_episode):
             idx = np.sort(rng.integers(0, self.D.count, teams))
             maps, gso, act = self.D.get(idx)
+            if cfg.mirror_augment:
+                maps, act = mirrored(maps, act, rng.random(teams) < 0.5)
             x = torch.from_numpy(maps.reshape(-1, 1, *maps.shape[2:]).astype(np.float32))
             edge_index = torch.cat(
                 [gso_to_edge_index(s, b * self.n) for b, s in enumerate(gso)], dim=1
