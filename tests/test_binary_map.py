@@ -124,7 +124,6 @@ def test_wrapping_anything_else_is_refused(fused):
 
 def test_fast_policy_with_lookup_acts_as_without(rng):
     """Whole policy, shipped triangulation weights, maps of a real converging team."""
-    from bulletform.envs import FormationEnv
     from bulletform.policy.checkpoint import load_policy
 
     policy = load_policy("triangulation", fast=True)
@@ -133,10 +132,17 @@ def test_fast_policy_with_lookup_acts_as_without(rng):
     plain = FastPolicy(policy.model)
     plain.model.encoder.blocks = plain.model.encoder.blocks.blocks  # no tiles either
     plain.model.encoder.blocks[0] = plain.model.encoder.blocks[0].block
-    env = FormationEnv(num_robots=6)
-    obs, _ = env.reset(seed=11)
+    assert_acts_alike(fast, plain, num_robots=6, seed=11)
+
+
+def assert_acts_alike(fast, plain, num_robots, seed, steps=8):
+    """``fast`` drives a team for ``steps`` steps; ``plain`` must give its actions bit for bit."""
+    from bulletform.envs import FormationEnv
+
+    env = FormationEnv(num_robots=num_robots)
+    obs, _ = env.reset(seed=seed)
     try:
-        for _ in range(8):
+        for _ in range(steps):
             a = fast.act(obs["occupancy"], obs["gso"])
             assert np.array_equal(a, plain.act(obs["occupancy"], obs["gso"]))
             obs, *_ = env.step(a)

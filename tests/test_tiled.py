@@ -10,7 +10,7 @@ from bulletform.policy import tiled as tiled_module
 from bulletform.policy.binary_map import BinaryMapBlock
 from bulletform.policy.fast import FastPolicy, fused_copy
 from bulletform.policy.tiled import TiledBlocks, tile_origins, tileable
-from tests.test_binary_map import as_input, disc_maps
+from tests.test_binary_map import as_input, assert_acts_alike, disc_maps
 
 
 @pytest.fixture(scope="module")
@@ -160,7 +160,6 @@ def test_first_use_check_falls_back_when_a_tile_is_missed(blocks, rng, monkeypat
 
 def test_fast_policy_tiles_and_acts_as_the_plain_blocks():
     """Whole policy, shipped triangulation weights, maps of a real converging team."""
-    from bulletform.envs import FormationEnv
     from bulletform.policy.checkpoint import load_policy
 
     policy = load_policy("triangulation", fast=True)
@@ -168,15 +167,7 @@ def test_fast_policy_tiles_and_acts_as_the_plain_blocks():
     assert isinstance(fast.model.encoder.blocks, TiledBlocks)
     plain = FastPolicy(policy.model)
     plain.model.encoder.blocks = plain.model.encoder.blocks.blocks
-    env = FormationEnv(num_robots=7)
-    obs, _ = env.reset(seed=12)
-    try:
-        for _ in range(8):
-            a = fast.act(obs["occupancy"], obs["gso"])
-            assert np.array_equal(a, plain.act(obs["occupancy"], obs["gso"]))
-            obs, *_ = env.step(a)
-    finally:
-        env.close()
+    assert_acts_alike(fast, plain, num_robots=7, seed=12)
     assert fast.model.encoder.blocks.tiles_run > 0
     assert not isinstance(FastPolicy(policy.model, bf16=True).model.encoder.blocks, TiledBlocks)
 

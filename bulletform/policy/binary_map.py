@@ -12,6 +12,8 @@ import torch
 from numba import njit
 from torch import nn
 
+from bulletform.policy.tiled import tileable
+
 MAX_OCCUPIED_SHARE = 0.05  # above this share of occupied cells the block convolves instead
 
 
@@ -43,27 +45,7 @@ class BinaryMapBlock(nn.Module):
     def fits(block: nn.Module) -> bool:
         """Whether ``block`` is conv 3x3 (1 input channel, stride 1, pad 1) → Identity (batch-norm
         folded away, :func:`~bulletform.policy.fast.fused_copy`) → max-pool 2 → ReLU."""
-        if not isinstance(block, nn.Sequential) or len(block) != 4:
-            return False
-        conv, pool = block[0], block[2]
-        return (
-            isinstance(conv, nn.Conv2d)
-            and conv.in_channels == 1
-            and conv.groups == 1
-            and conv.kernel_size == (3, 3)
-            and conv.stride == (1, 1)
-            and conv.padding == (1, 1)
-            and conv.dilation == (1, 1)
-            and conv.padding_mode == "zeros"
-            and isinstance(block[1], nn.Identity)
-            and isinstance(pool, nn.MaxPool2d)
-            and pool.kernel_size in (2, (2, 2))
-            and pool.stride in (2, (2, 2))
-            and pool.padding in (0, (0, 0))
-            and pool.dilation in (1, (1, 1))
-            and not pool.ceil_mode
-            and isinstance(block[3], nn.ReLU)
-        )
+        return tileable(block) and len(block) == 4 and block[0].in_channels == 1
 
     def table(self, b: int, h: int, w: int) -> np.ndarray | None:
         """``(512, C)`` float32: the convolution's output, in a ``(b, 1, h, w)`` call, at a cell

@@ -49,13 +49,13 @@ def tileable(block: nn.Module) -> bool:
     )
 
 
-def tile_origins(size: int, tile: int) -> torch.Tensor:
+def tile_origins(size: int, tile: int) -> np.ndarray:
     """First cells of the tiles that cover ``range(size)``: every ``tile`` cells, the last one
     moved back to end at ``size`` (tiles may overlap; they write equal values)."""
     starts = list(range(0, size - tile + 1, tile))
     if starts[-1] + tile < size:
         starts.append(size - tile)
-    return torch.tensor(starts)
+    return np.array(starts, dtype=np.int64)
 
 
 class TiledBlocks(nn.Module):
@@ -86,9 +86,6 @@ class TiledBlocks(nn.Module):
 
     def __getitem__(self, k: int) -> nn.Module:
         return self.blocks[k]
-
-    def __len__(self) -> int:
-        return len(self.blocks)
 
     def plain(self, x: torch.Tensor) -> torch.Tensor:
         """The wrapped blocks, every cell convolved."""
@@ -147,7 +144,7 @@ class TiledBlocks(nn.Module):
         t = self.tile
         b, c, h, w = x.shape
         xn = x.permute(0, 2, 3, 1).contiguous().numpy()  # (B, H, W, C); a view if channels-last
-        ys, xs = tile_origins(h, t).numpy(), tile_origins(w, t).numpy()
+        ys, xs = tile_origins(h, t), tile_origins(w, t)
         todo = _busy_tiles(xn, bg_in[0].numpy(), ys, xs, t)
         if len(todo) > MAX_BUSY_SHARE * b * len(ys) * len(xs):
             return block(x)  # crops (with their halos) would cost more than the whole map
