@@ -257,25 +257,51 @@ def bench_closed_loop(steps: int, repeats: int) -> dict:
         "repeats": repeats,
         "sim_s_per_wall_s": {},
         "expert_sim_s_per_wall_s": {},
+        # the expert runs' time in World.step (pybullet stepSimulation, 12 substeps at 240 Hz) per
+        # control step, and dt / that: the rate the loop would reach if nothing else took time
+        "expert_physics_ms_per_step": {},
+        "expert_physics_bound_sim_s_per_wall_s": {},
         "runs": {},  # every run's rate, "<key>/<N>" -> list (the machine's noise, in the open)
     }
     for n in (5, 9, 20):
         for key, observe in (("sim_s_per_wall_s", True), ("expert_sim_s_per_wall_s", False)):
-            rates = []
+            rates, physics = [], []
             for _ in range(repeats):
                 env = FormationEnv(num_robots=n, observe=observe)
                 try:
                     obs, info = env.reset(seed=0)
+                    spent = _time_calls(env.world, "step")
                     t = time.perf_counter()
                     for _ in range(steps):
                         act = policy.act(obs) if observe else info["expert_action"]
                         obs, _, _, _, info = env.step(act)
                     rates.append(steps * env.dt / (time.perf_counter() - t))
+                    physics.append(spent[0] / steps)
                 finally:
                     env.close()
             out[key][str(n)] = float(np.median(rates))
             out["runs"][f"{key}/{n}"] = [float(r) for r in rates]
+            if not observe:
+                ms = float(np.median(physics)) * 1e3
+                out["expert_physics_ms_per_step"][str(n)] = ms
+                out["expert_physics_bound_sim_s_per_wall_s"][str(n)] = 1e3 * env.dt / ms
+                out["runs"][f"expert_physics_ms_per_step/{n}"] = [1e3 * s for s in physics]
     return out
+
+
+def _time_calls(obj, name: str) -> list[float]:
+    """Wrap ``obj.name`` (instance only) so it adds its wall time, seconds, to the returned cell."""
+    fn, spent = getattr(obj, name), [0.0]
+
+    def timed(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            spent[0] += time.perf_counter() - t
+
+    setattr(obj, name, timed)
+    return spent
 
 
 def _span(closed_loop: dict, key: str, n: str) -> str:
@@ -379,6 +405,15 @@ def main(argv=None) -> int:
                 f"learned {C['sim_s_per_wall_s'][n]:.2f}",
                 f"expert {C['expert_sim_s_per_wall_s'][n]:.2f}; runs {_span(C, 'sim_s_per_wall_s', n)}"
                 f" and {_span(C, 'expert_sim_s_per_wall_s', n)}",
+            )
+            for n in ("5", "9", "20")
+        ],
+        *[
+            (
+                f"  expert physics N={n}",
+                f"{C['expert_physics_ms_per_step'][n]:.2f} ms",
+                f"per control step in stepSimulation; bound "
+                f"{C['expert_physics_bound_sim_s_per_wall_s'][n]:.2f} sim s / wall s",
             )
             for n in ("5", "9", "20")
         ],

@@ -52,5 +52,17 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
         for n, median in loop[key].items():  # the median is of the recorded runs
             runs = loop["runs"][f"{key}/{n}"]
             assert len(runs) == 2 and median == float(np.median(runs))
+    # the physics is part of each expert run: its time per step is below the run's wall time per step
+    dt = 0.05
+    for n in ("5", "9", "20"):
+        physics = loop["runs"][f"expert_physics_ms_per_step/{n}"]
+        rates = loop["runs"][f"expert_sim_s_per_wall_s/{n}"]
+        assert len(physics) == 2 and all(
+            0 < ms < 1e3 * dt / rate for ms, rate in zip(physics, rates, strict=True)
+        )
+        assert loop["expert_physics_ms_per_step"][n] == float(np.median(physics))
+        assert loop["expert_physics_bound_sim_s_per_wall_s"][n] == 1e3 * dt / float(
+            np.median(physics)
+        )
     assert res["machine"]["cores"] >= 1 and res["machine"]["torch"]
     assert "closed loop N=9" in capsys.readouterr().out
