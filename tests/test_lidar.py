@@ -535,3 +535,65 @@ def test_no_cast_ray_ends_inside_a_link(skip, rng, monkeypatch):
             assert not inside_outer_shape(boxes, ends).any()
         finally:
             world.close()
+
+
+def com_shifted_urdf(tmp_path, body, dx):
+    """A copy of ``BODY_URDFS[body]`` with the base's centre of mass ``dx`` m ahead of the axle."""
+    from bulletform.sim.world import BODY_URDFS
+
+    src = BODY_URDFS[body]
+    text = src.read_text()
+    old = '<origin xyz="0 0 0" rpy="0 0 0"/>\n      <mass value="9.0"/>'
+    assert text.count(old) == 1
+    text = text.replace(old, f'<origin xyz="{dx} 0 0" rpy="0 0 0"/>\n      <mass value="9.0"/>')
+    text = text.replace('filename="meshes/', f'filename="{src.parent / "meshes"}/')
+    out = tmp_path / f"{body}_com{dx}.urdf"
+    out.write_text(text)
+    return out
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.03])
+def test_culling_equals_full_scan_with_the_centre_of_mass_off_the_axle(
+    noise, rng, tmp_path, monkeypatch
+):
+    """pybullet reports a base pose at its centre of mass: with it 5 cm behind the axle (robots and
+    beacons alike) the link shapes move with it, the maps stay those of the full scan, and
+    ``poses()`` still gives the axle centres the robots were placed at."""
+    from bulletform.sim.world import BODY_URDFS
+
+    for body in ("robot", "beacon"):
+        monkeypatch.setitem(BODY_URDFS, body, com_shifted_urdf(tmp_path, body, -0.05))
+    scenes = [(*random_scene(rng, n), None, "robot") for n in (5, 9, 12)]
+    scenes.append(
+        (np.array([[0.0, 0.0], [0.62, 0.0], [0.0, 0.63]]), np.array([0.0, 1.0, 2.0]), None, "robot")
+    )
+    pos, head = random_scene(rng, 7)
+    scenes.append((pos, head, np.arange(7) >= 5, "beacon"))
+    returns = 0
+    for pos, head, fixed, landmark in scenes:
+        kw = dict(noise_std_m=noise, seed=3, fixed=fixed, landmark=landmark)
+        full = scan_maps(pos, head, culling=False, **kw)
+        assert np.array_equal(full, scan_maps(pos, head, culling=True, **kw))
+        returns += full.sum()
+    assert returns > 1000
+    world = World()
+    try:
+        world.build(pos, head, np.zeros(len(pos), bool))
+        assert np.allclose(world.com_offsets, [-0.05, 0.0, 0.0], atol=1e-9)
+        assert np.abs(world.poses()[0] - pos).max() < 0.005
+    finally:
+        world.close()
+
+
+def test_bodies_with_different_centres_of_mass_are_refused(tmp_path, monkeypatch):
+    """The culling shares one set of link shapes: robots and beacons must agree on the offset."""
+    from bulletform.sim.world import BODY_URDFS
+
+    monkeypatch.setitem(BODY_URDFS, "robot", com_shifted_urdf(tmp_path, "robot", -0.05))
+    world = World(landmark_body="beacon")
+    try:
+        world.build(np.array([[0.0, 0.0], [2.0, 0.0]]), np.zeros(2), np.array([False, True]))
+        with pytest.raises(ValueError, match="centre of mass"):
+            world.body_boxes()
+    finally:
+        world.close()

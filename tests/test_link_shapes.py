@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from bulletform.sim.culling_kernel import inner_entries, intervals, shape_table
-from bulletform.sim.link_shapes import P3DX_INNER, P3DX_OUTER, SHRINK_M
+from bulletform.sim.link_shapes import P3DX_INNER, P3DX_OUTER, SHRINK_M, in_com_frame
 from bulletform.sim.world import robot_link_bounds
 
 
@@ -144,3 +144,14 @@ def test_shape_table_by_hand():
     )
     np.testing.assert_allclose(table[1], [0, 0.1655, 0, 1, 0.0975 + 0.0025, 0.0185 + 0.0025, 0])
     assert not table[2].any()
+
+
+def test_in_com_frame_by_hand():
+    """A base link shape at c seen from a centre of mass at o (both in the link frame) is at c - o."""
+    box, wheel = P3DX_OUTER[0], P3DX_OUTER[1]
+    moved = in_com_frame((box, None, wheel), (-0.05, 0.0, 0.01))
+    assert moved[1] is None
+    assert moved[0][0] == "box" and moved[0][2] == box[2]
+    assert moved[0][1] == pytest.approx((0.05, 0.0, 0.041))
+    assert moved[2][1] == pytest.approx((0.05, 0.1655, -0.01)) and moved[2][2] == wheel[2]
+    assert in_com_frame(P3DX_INNER, (0.0, 0.0, 0.0)) == P3DX_INNER  # p3dx.urdf: COM on the axle

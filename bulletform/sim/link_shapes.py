@@ -8,7 +8,9 @@ inside the nominal chassis box to 2 mm outside the nominal hulls (mesh margins),
 and VLP-16 hulls are 32- and 24-gon prisms whose flat faces sit at ``r cos(pi / n)``; inner shapes
 are shrunk by ``SHRINK_M`` below that and outer ones grown by ``GROW_M``. ``tests/test_lidar.py``
 checks both properties on full scans of driven teams. The ray geometry on these shapes is
-:mod:`bulletform.sim.culling_kernel`'s. Metres, base (COM) frame.
+:mod:`bulletform.sim.culling_kernel`'s. Metres, in the base link's frame (the axle centre);
+pybullet reports a base pose at the centre of mass, so :func:`in_com_frame` moves the shapes
+there (a no-op for ``p3dx.urdf``, whose centre of mass is on the axle).
 """
 
 from __future__ import annotations
@@ -52,3 +54,14 @@ def _outer(shape):
 
 P3DX_INNER = tuple(_inner(s) for s in _NOMINAL)  # per link, in robot_link_bounds' order
 P3DX_OUTER = tuple(_outer(s) for s in _NOMINAL)
+
+
+def in_com_frame(shapes: tuple, com_m) -> tuple:
+    """``shapes`` (per link, ``None`` allowed) moved from the base link frame to the frame of a
+    base whose centre of mass lies at ``com_m (3,)`` m in that link frame."""
+    return tuple(
+        None
+        if shape is None
+        else (shape[0], tuple(float(c - o) for c, o in zip(shape[1], com_m, strict=True)), shape[2])
+        for shape in shapes
+    )

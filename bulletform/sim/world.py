@@ -14,7 +14,7 @@ import numpy as np
 import pybullet as p
 
 from bulletform.constants import WHEEL_RADIUS_M
-from bulletform.sim.link_shapes import P3DX_INNER, P3DX_OUTER
+from bulletform.sim.link_shapes import P3DX_INNER, P3DX_OUTER, in_com_frame
 
 URDF_DIR = Path(__file__).resolve().parent.parent / "data" / "urdf"
 ROBOT_URDF = URDF_DIR / "p3dx.urdf"
@@ -25,7 +25,6 @@ WHEEL_MAX_TORQUE_NM = (
 )
 
 
-@cache
 def robot_link_bounds(
     margin_m: float = 0.002, body: str = "robot"
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -37,10 +36,16 @@ def robot_link_bounds(
     outline moves by < 0.5 mm; ``tests/test_lidar.py`` checks that every robot return of full
     scans of moving teams lies inside its link's box).
     """
+    return _link_bounds(str(BODY_URDFS[body]), margin_m)
+
+
+@cache
+def _link_bounds(urdf: str, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`robot_link_bounds` of the URDF file ``urdf``, measured once per file."""
     c = p.connect(p.DIRECT)
     try:
         body = p.loadURDF(
-            str(BODY_URDFS[body]),
+            urdf,
             [0, 0, WHEEL_RADIUS_M],
             useFixedBase=True,
             flags=p.URDF_USE_INERTIA_FROM_FILE,
@@ -108,12 +113,13 @@ class World:
             for wheel in (LEFT_WHEEL, RIGHT_WHEEL):
                 p.changeDynamics(body, wheel, lateralFriction=1.0, physicsClientId=c)
             self.robots.append(body)
-        # getBasePositionAndOrientation reports the centre of mass; keep its offset to the axle frame
-        self.com_offset = (
-            np.array(p.getDynamicsInfo(self.robots[0], -1, physicsClientId=c)[3][:2])
-            if self.robots
-            else np.zeros(2)
-        )
+        # getBasePositionAndOrientation reports the centre of mass; keep its offset (3,) m in the
+        # axle frame, per robot (robot and beacon URDFs may place it differently)
+        com = {k: None for k in self.kinds}
+        for body, kind in zip(self.robots, self.kinds, strict=True):
+            if com[kind] is None:
+                com[kind] = np.array(p.getDynamicsInfo(body, -1, physicsClientId=c)[3])
+        self.com_offsets = np.array([com[k] for k in self.kinds]).reshape(-1, 3)
         self.set_wheel_speeds(np.zeros((len(self.robots), 2)))
         for _ in range(self.settle_substeps):  # let the robots come to rest on wheels and caster
             p.stepSimulation(physicsClientId=c)
@@ -146,7 +152,7 @@ class World:
             # yaw of a quaternion (x, y, z, w)
             yaw[k] = np.arctan2(2 * (q[3] * q[2] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
         c, s = np.cos(yaw), np.sin(yaw)
-        ox, oy = self.com_offset
+        ox, oy = self.com_offsets[:, 0], self.com_offsets[:, 1]
         pos[:, 0] -= c * ox - s * oy
         pos[:, 1] -= s * ox + c * oy
         return pos, yaw
@@ -162,16 +168,22 @@ class World:
             xyz, q = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
             centres[k] = xyz
             rot[k] = np.reshape(p.getMatrixFromQuaternion(q), (3, 3))
-        lo, hi, part_lo, part_hi = self._shape_boxes()
-        parts = part_lo.shape[-2]  # P3-DX links first in every body: their inner shapes apply
-        inner, outer = ((shapes + (None,) * parts)[:parts] for shapes in (P3DX_INNER, P3DX_OUTER))
+        lo, hi, part_lo, part_hi, inner, outer = self._shape_boxes()
         return BodyBoxes(centres, rot, lo, hi, part_lo, part_hi, inner, outer)
 
     def _shape_boxes(self):
-        """``lo, hi, part_lo, part_hi`` of the robots' shapes: shared when all robots have one shape,
-        else per robot (shorter part lists padded by repeating a part). Fixed by ``build()``."""
+        """``lo, hi, part_lo, part_hi, inner, outer`` of the robots' shapes: boxes shared when all
+        robots have one shape, else per robot (shorter part lists padded by repeating a part); the
+        P3-DX links' inner and outer shapes (first in every body) in the bases' centre-of-mass
+        frame, which must then be one for all bodies. Fixed by ``build()``."""
         key = tuple(self.kinds)
         if self._boxes_for != key:
+            offsets = {tuple(o) for o in self.com_offsets}
+            if len(offsets) > 1:
+                raise ValueError(
+                    "the LIDAR's link shapes need every body's base centre of mass at the same"
+                    f" place in its link frame; these URDFs put it at {sorted(offsets)} m"
+                )
             kinds = sorted(set(key))
             if len(kinds) <= 1:
                 part_lo, part_hi = robot_link_bounds(body=kinds[0] if kinds else "robot")
@@ -183,6 +195,12 @@ class World:
                 part_lo = np.stack([pad(bounds[k][0]) for k in key])
                 part_hi = np.stack([pad(bounds[k][1]) for k in key])
                 self._boxes = (part_lo.min(axis=1), part_hi.max(axis=1), part_lo, part_hi)
+            parts = part_lo.shape[-2]
+            com = offsets.pop() if offsets else (0.0, 0.0, 0.0)
+            shapes = (
+                in_com_frame((s + (None,) * parts)[:parts], com) for s in (P3DX_INNER, P3DX_OUTER)
+            )
+            self._boxes = (*self._boxes, *shapes)
             self._boxes_for = key
         return self._boxes
 
