@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bulletform.machine import cpu_model
+from bulletform.machine import cpu_isa, cpu_model
 
 
 def _median_time(fn, reps: int, warmup: int = 1) -> float:
@@ -325,6 +325,7 @@ def main(argv=None) -> int:
     res = {
         "machine": {
             "cpu": cpu_model(),
+            "cpu_isa": cpu_isa(),
             "cores": os.cpu_count(),
             "torch": torch.__version__,
             "pybullet": pybullet.getAPIVersion(),

@@ -64,5 +64,5 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
         assert loop["expert_physics_bound_sim_s_per_wall_s"][n] == 1e3 * dt / float(
             np.median(physics)
         )
-    assert res["machine"]["cores"] >= 1 and res["machine"]["torch"]
+    assert res["machine"]["cores"] >= 1 and res["machine"]["torch"] and res["machine"]["cpu_isa"]
     assert "closed loop N=9" in capsys.readouterr().out

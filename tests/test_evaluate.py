@@ -62,7 +62,14 @@ def test_report_and_record_round_trip(tmp_path):
     names = [ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")]
     if names:
         cpu = names[0]
-        assert {r["cpu"] for r in rows} == {cpu} and f"{cpu} (4)" in text
+        flags = next((ln for ln in lines if ln.startswith("flags")), "").split()
+        isa = {r["cpu_isa"] for r in rows}
+        assert {r["cpu"] for r in rows} == {cpu} and len(isa) == 1
+        assert f"{cpu} / {isa.pop()} (4)" in text
+        # the instruction set agrees with the CPU's flags: AVX-512 only where it has avx512f
+        assert all(("512" in r["cpu_isa"]) <= ("avx512f" in flags) for r in rows)
+        if "avx2" in flags and "avx512f" not in flags:
+            assert {r["cpu_isa"] for r in rows} == {"AVX2"}
     figs = write_figures(rows, tmp_path)
     assert all((tmp_path / f).exists() for f in figs)
     rec = EpisodeRecord.load(tmp_path / "records" / rows[0]["record"])

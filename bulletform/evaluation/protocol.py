@@ -20,7 +20,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bulletform.constants import DT_S
-from bulletform.machine import cpu_model
+from bulletform.machine import cpu_isa, cpu_model
 
 PAPER_SIZES = [4, 5, 6, 7, 8, 9]
 
@@ -141,7 +141,7 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
     from bulletform.policy.checkpoint import load_policy
 
     torch.set_num_threads(1)
-    controller, extra = "expert", {"cpu": cpu_model()}
+    controller, extra = "expert", {"cpu": cpu_model(), "cpu_isa": cpu_isa()}
     if trial.controller != "expert":
         extra["policy_sha256"] = policy_fingerprint(trial.controller)
         # a rewritten file is reloaded

@@ -135,10 +135,14 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     if weights:
         listed = ", ".join(f"{c} `{h[:12]}`" for c, h in weights)
         lines += [f"Policies (SHA-256 of the weights file, first 12 hex digits): {listed}.", ""]
-    cpus = Counter(r.get("cpu", "not recorded") for r in results)
+    cpus = Counter(
+        r.get("cpu", "not recorded") + (f" / {r['cpu_isa']}" if r.get("cpu_isa") else "")
+        for r in results
+    )
     listed = ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
     lines += [
-        f"Trials per CPU model (learned trials are not bit-identical across CPUs): {listed}.",
+        "Trials per CPU model / vector instruction set (learned trials are not bit-identical across"
+        f" them): {listed}.",
         "",
     ]
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
