@@ -32,6 +32,21 @@ def _median_time(fn, reps: int, warmup: int = 1) -> float:
     return float(np.median(ts))
 
 
+def _time_calls(obj, name: str) -> list[float]:
+    """Wrap ``obj.name`` (instance only) so it adds its wall time, seconds, to the returned cell."""
+    fn, spent = getattr(obj, name), [0.0]
+
+    def timed(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            spent[0] += time.perf_counter() - t
+
+    setattr(obj, name, timed)
+    return spent
+
+
 def bench_lidar(reps: int) -> dict:
     """LIDAR maps/s in a converged 9-robot scene against the bare full-scan ``rayTestBatch``;
     ``make bench`` runs ``3 * --reps`` interleaved repetitions (they are short, the machine noisy)."""
@@ -126,38 +141,24 @@ def bench_lidar(reps: int) -> dict:
 def bench_env_step(steps: int) -> dict:
     """Median wall time of ``env.step`` (LIDAR on, expert actions) and the share spent in ray casting."""
     from bulletform.envs import FormationEnv
-    from bulletform.sim.lidar import Lidar
 
     out = {}
-    original = Lidar._cast
-    cast_times: list[float] = []
-
-    def timed_cast(self, *args):
-        t = time.perf_counter()
-        r = original(self, *args)
-        cast_times.append(time.perf_counter() - t)
-        return r
-
-    Lidar._cast = timed_cast
-    try:
-        for n in (5, 9):
-            env = FormationEnv(num_robots=n)
-            try:
-                _, info = env.reset(seed=0)
-                cast_times.clear()
-                ts = []
-                for _ in range(steps):
-                    t = time.perf_counter()
-                    _, _, _, _, info = env.step(info["expert_action"])
-                    ts.append(time.perf_counter() - t)
-                out[str(n)] = {
-                    "median_step_ms": 1e3 * float(np.median(ts)),
-                    "ray_cast_share": float(np.sum(cast_times) / np.sum(ts)),
-                }
-            finally:
-                env.close()
-    finally:
-        Lidar._cast = original
+    for n in (5, 9):
+        env = FormationEnv(num_robots=n)
+        try:
+            _, info = env.reset(seed=0)
+            cast = _time_calls(env.lidar, "_cast")
+            ts = []
+            for _ in range(steps):
+                t = time.perf_counter()
+                _, _, _, _, info = env.step(info["expert_action"])
+                ts.append(time.perf_counter() - t)
+            out[str(n)] = {
+                "median_step_ms": 1e3 * float(np.median(ts)),
+                "ray_cast_share": float(cast[0] / np.sum(ts)),
+            }
+        finally:
+            env.close()
     return out
 
 
@@ -287,21 +288,6 @@ def bench_closed_loop(steps: int, repeats: int) -> dict:
                 out["expert_physics_bound_sim_s_per_wall_s"][str(n)] = 1e3 * env.dt / ms
                 out["runs"][f"expert_physics_ms_per_step/{n}"] = [1e3 * s for s in physics]
     return out
-
-
-def _time_calls(obj, name: str) -> list[float]:
-    """Wrap ``obj.name`` (instance only) so it adds its wall time, seconds, to the returned cell."""
-    fn, spent = getattr(obj, name), [0.0]
-
-    def timed(*args, **kwargs):
-        t = time.perf_counter()
-        try:
-            return fn(*args, **kwargs)
-        finally:
-            spent[0] += time.perf_counter() - t
-
-    setattr(obj, name, timed)
-    return spent
 
 
 def _span(closed_loop: dict, key: str, n: str) -> str:

@@ -5,7 +5,7 @@ import pytest
 
 from bulletform.occupancy import cell_indices, occupancy_maps
 from bulletform.sim.lidar import MAX_RAYS_PER_BATCH, Lidar, LidarConfig
-from bulletform.sim.world import World
+from bulletform.sim.world import BODY_URDFS, World
 
 NOISELESS = dict(noise_std_m=0.0)
 
@@ -539,8 +539,6 @@ def test_no_cast_ray_ends_inside_a_link(skip, rng, monkeypatch):
 
 def com_shifted_urdf(tmp_path, body, dx):
     """A copy of ``BODY_URDFS[body]`` with the base's centre of mass ``dx`` m ahead of the axle."""
-    from bulletform.sim.world import BODY_URDFS
-
     src = BODY_URDFS[body]
     text = src.read_text()
     old = '<origin xyz="0 0 0" rpy="0 0 0"/>\n      <mass value="9.0"/>'
@@ -559,8 +557,6 @@ def test_culling_equals_full_scan_with_the_centre_of_mass_off_the_axle(
     """pybullet reports a base pose at its centre of mass: with it 5 cm behind the axle (robots and
     beacons alike) the link shapes move with it, the maps stay those of the full scan, and
     ``poses()`` still gives the axle centres the robots were placed at."""
-    from bulletform.sim.world import BODY_URDFS
-
     for body in ("robot", "beacon"):
         monkeypatch.setitem(BODY_URDFS, body, com_shifted_urdf(tmp_path, body, -0.05))
     scenes = [(*random_scene(rng, n), None, "robot") for n in (5, 9, 12)]
@@ -587,8 +583,6 @@ def test_culling_equals_full_scan_with_the_centre_of_mass_off_the_axle(
 
 def test_bodies_with_different_centres_of_mass_are_refused(tmp_path, monkeypatch):
     """The culling shares one set of link shapes: robots and beacons must agree on the offset."""
-    from bulletform.sim.world import BODY_URDFS
-
     monkeypatch.setitem(BODY_URDFS, "robot", com_shifted_urdf(tmp_path, "robot", -0.05))
     world = World(landmark_body="beacon")
     try:

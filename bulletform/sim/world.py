@@ -115,11 +115,9 @@ class World:
             self.robots.append(body)
         # getBasePositionAndOrientation reports the centre of mass; keep its offset (3,) m in the
         # axle frame, per robot (robot and beacon URDFs may place it differently)
-        com = {k: None for k in self.kinds}
-        for body, kind in zip(self.robots, self.kinds, strict=True):
-            if com[kind] is None:
-                com[kind] = np.array(p.getDynamicsInfo(body, -1, physicsClientId=c)[3])
-        self.com_offsets = np.array([com[k] for k in self.kinds]).reshape(-1, 3)
+        self.com_offsets = np.array(
+            [p.getDynamicsInfo(b, -1, physicsClientId=c)[3] for b in self.robots]
+        ).reshape(-1, 3)
         self.set_wheel_speeds(np.zeros((len(self.robots), 2)))
         for _ in range(self.settle_substeps):  # let the robots come to rest on wheels and caster
             p.stepSimulation(physicsClientId=c)
