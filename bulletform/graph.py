@@ -5,12 +5,14 @@ diameter is the segment p_i p_j (a robot exactly on the circle, up to a relative
 1e-9, removes the edge). With this convention every Gabriel edge is an edge of every Delaunay
 triangulation, so the O(N log N) Delaunay path equals the brute-force definition exactly, even
 for co-circular points (a perfect square has no diagonals). Teams of up to ``DENSE_MAX_N``
-robots skip Qhull and test every pair against every robot at once: the same test, faster there.
+robots skip Qhull and test every pair against every robot in a compiled loop (numba): the same
+test, faster there.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 from scipy.spatial import Delaunay, QhullError
 
 _TIE_TOL = 1e-9  # relative tolerance of the on-circle test
@@ -65,7 +67,8 @@ DENSE_MAX_N = 24  # up to here every pair is tested against every robot at once 
 
 def _distinct_positions(positions: np.ndarray) -> np.ndarray:
     p = _check_positions(positions)
-    if len(np.unique(p, axis=0)) < len(p):
+    s = p[np.lexsort((p[:, 1], p[:, 0]))]  # equal rows end up next to each other
+    if np.any(np.all(s[1:] == s[:-1], axis=1)):
         raise ValueError("two robots share the same position")
     return p
 
@@ -73,8 +76,8 @@ def _distinct_positions(positions: np.ndarray) -> np.ndarray:
 def gabriel_edges(positions: np.ndarray) -> np.ndarray:
     """Gabriel edges ``(E, 2)`` with i < j, lexicographically sorted.
 
-    Teams of up to ``DENSE_MAX_N`` robots test every pair against every robot in one numpy
-    expression (O(N^3); N = 10: 0.34 ms against 0.68 ms via Qhull in ``make bench``); larger take
+    Teams of up to ``DENSE_MAX_N`` robots test every pair against every robot in a compiled loop
+    (O(N^3), faster than Qhull there: ``make bench``'s Gabriel table); larger take
     the O(N log N) Delaunay path (:func:`gabriel_edges_delaunay`). Both apply the definition's
     test, so they give the same edges.
     """
@@ -92,12 +95,36 @@ def gabriel_edges_delaunay(positions: np.ndarray) -> np.ndarray:
 
 
 def _dense_edges(p: np.ndarray) -> np.ndarray:
-    i, j = np.triu_indices(len(p), 1)  # lexicographic order
-    blocked = _in_closed_disc(p, i[:, None], j[:, None], np.arange(len(p))[None, :])  # (pairs, N)
-    blocked[np.arange(len(i)), i] = False  # a pair's own ends do not block it
-    blocked[np.arange(len(i)), j] = False
-    keep = ~blocked.any(axis=1)
-    return np.stack([i[keep], j[keep]], axis=1).astype(np.int64)
+    return _dense_edges_kernel(np.ascontiguousarray(p), _TIE_TOL)
+
+
+@njit(cache=True)
+def _dense_edges_kernel(p: np.ndarray, tol: float) -> np.ndarray:  # pragma: no cover (compiled)
+    """Every pair i < j (lexicographic order) tested against every other robot k with the
+    arithmetic of :func:`_in_closed_disc`, stopping at the first k that blocks it."""
+    n = p.shape[0]
+    out = np.empty((n * (n - 1) // 2, 2), dtype=np.int64)
+    m = 0
+    for i in range(n):
+        for j in range(i + 1, n):
+            dx = p[i, 0] - p[j, 0]
+            dy = p[i, 1] - p[j, 1]
+            limit = tol * (dx * dx + dy * dy)
+            free = True
+            for k in range(n):
+                if k != i and k != j:
+                    ax = p[i, 0] - p[k, 0]
+                    ay = p[i, 1] - p[k, 1]
+                    bx = p[j, 0] - p[k, 0]
+                    by = p[j, 1] - p[k, 1]
+                    if ax * bx + ay * by <= limit:
+                        free = False
+                        break
+            if free:
+                out[m, 0] = i
+                out[m, 1] = j
+                m += 1
+    return out[:m]
 
 
 def _delaunay_edges(p: np.ndarray) -> np.ndarray:

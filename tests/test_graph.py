@@ -80,6 +80,10 @@ def test_bad_input(gabriel):
         gabriel(np.array([[0.0, 0.0], [np.nan, 1.0]]))
     with pytest.raises(ValueError, match="same position"):
         gabriel(np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 1.0]]))
+    with pytest.raises(ValueError, match="same position"):  # apart in the input, not in x order
+        gabriel(np.array([[1.0, 2.0], [0.0, 3.0], [1.0, 0.0], [-1.0, 5.0], [1.0, 2.0]]))
+    # shared x or shared y alone is no duplicate
+    assert len(gabriel(np.array([[1.0, 2.0], [1.0, 0.0], [0.0, 2.0], [1.0, -1.0]]))) > 0
     assert gabriel(np.zeros((1, 2))).shape == (0, 2)
 
 
