@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from bulletform.machine import cpu_isa, cpu_model
+from bulletform.sim.world import physics_signature
 
 
 def _median_time(fn, reps: int, warmup: int = 1) -> float:
@@ -258,7 +259,7 @@ def bench_closed_loop(steps: int, repeats: int) -> dict:
         "repeats": repeats,
         "sim_s_per_wall_s": {},
         "expert_sim_s_per_wall_s": {},
-        # the expert runs' time in World.step (pybullet stepSimulation, 12 substeps at 240 Hz) per
+        # the expert runs' time in World.step (pybullet stepSimulation, 6 substeps at 120 Hz) per
         # control step, and dt / that: the rate the loop would reach if nothing else took time
         "expert_physics_ms_per_step": {},
         "expert_physics_bound_sim_s_per_wall_s": {},
@@ -316,6 +317,7 @@ def main(argv=None) -> int:
             "torch": torch.__version__,
             "pybullet": pybullet.getAPIVersion(),
             "python": platform.python_version(),
+            "physics": physics_signature(),
         }
     }
     for name, fn in (

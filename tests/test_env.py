@@ -175,8 +175,9 @@ def test_reflected_world_gives_mirrored_maps_and_expert(env_id):
     """Reflecting the world (y -> -y, heading -> -heading) mirrors every robot's map left-right
     (cell column j -> 99 - j) and swaps its expert wheel speeds: sensing and expert are symmetric,
     so a learned left/right bias cannot come from them. Tolerances: the physics settling after a
-    reset is symmetric only to its rounding (poses agree to ~3e-5 m and rad), which moves a return
-    across a cell edge now and then (2-5 of ~400 cells in 9-robot scenes)."""
+    reset is symmetric only to its rounding (positions agree to ~3e-5 m, headings to ~1.2e-4 rad
+    with 20 solver iterations), which moves a return across a cell edge now and then (2-5 of
+    ~400 cells in 9-robot scenes)."""
     kw = {"num_robots": 7} if env_id.endswith("/Formation-v0") else {}
     envs = [gym.make(env_id, lidar={"noise_std_m": 0.0}, **kw).unwrapped for _ in range(2)]
     try:
@@ -186,7 +187,7 @@ def test_reflected_world_gives_mirrored_maps_and_expert(env_id):
         o2, i2 = envs[1].reset(options={"positions": pos * [1.0, -1.0], "headings": -head})
         np.testing.assert_allclose(i2["positions"], i1["positions"] * [1.0, -1.0], atol=1e-4)
         dh = np.angle(np.exp(1j * (i2["headings"] + i1["headings"])))  # wrapped to (-pi, pi]
-        np.testing.assert_allclose(dh, 0.0, atol=1e-4)
+        np.testing.assert_allclose(dh, 0.0, atol=3e-4)
         assert np.array_equal(i1["edges"], i2["edges"])
         m1, m2 = o1["occupancy"], o2["occupancy"]
         assert m1.sum() > 100 and not np.array_equal(m1, m1[:, :, ::-1])  # a non-trivial scene

@@ -189,6 +189,30 @@ def test_resume_reruns_trials_of_changed_weights(tmp_path):
     assert len((out / "trials.jsonl").read_text().splitlines()) == 3
 
 
+def test_resume_reruns_trials_of_other_physics(tmp_path, capsys):
+    """Rows made on other physics settings or URDFs (or before rows recorded them) run again,
+    expert trials included; rows of today's physics are kept."""
+    from bulletform.sim.world import physics_signature
+
+    out = tmp_path / "r"
+    first = run_trials([EXPERT_TRIALS[0]], out, workers=1)
+    assert first[0]["physics"] == physics_signature()
+    assert "Hz" in first[0]["physics"] and "urdf" in first[0]["physics"]
+    assert physics_signature(240.0, 50) != physics_signature()
+    stats = {}
+    assert run_trials([EXPERT_TRIALS[0]], out, workers=1, resume=True, stats=stats) == first
+    assert stats == {"ran": 0, "reused": 1}
+    for older in (
+        dict(first[0], physics=physics_signature(240.0, 50)),
+        {k: v for k, v in first[0].items() if k != "physics"},
+    ):
+        (out / "trials.jsonl").write_text(json.dumps(older) + "\n")
+        capsys.readouterr()
+        again = run_trials([EXPERT_TRIALS[0]], out, workers=1, resume=True, stats=stats)
+        assert stats == {"ran": 1, "reused": 0} and "or physics" in capsys.readouterr().out
+        assert again == first  # same physics, same trajectory
+
+
 def test_resume_counts_only_trials_whose_latest_row_is_stale(tmp_path, capsys):
     path = tmp_path / "tri.pt"
     torch.manual_seed(0)
@@ -249,6 +273,20 @@ def test_landmark_in_view_counts_the_steps_a_landmark_is_in_some_map():
     assert 0 < min(res["landmark_in_view"]) < 1  # this start has a landmark out of every map
     assert res["landmark_in_view_at_start"] == at_start.tolist() == [False, True]
     assert "landmark_in_view" not in run_trial("triangulation", "expert", 4, 1, 0.5)
+
+
+def test_summary_counts_trials_per_physics(tmp_path):
+    base = {"group": "shapes", "task": "line", "controller": "line", "num_robots": 7}
+    rows = [
+        {**base, "seed": 1, "group_error": 0.02, "physics": "120 Hz, 20 iterations, urdf a"},
+        {**base, "seed": 2, "group_error": 0.02, "physics": "120 Hz, 20 iterations, urdf a"},
+        {**base, "seed": 3, "group_error": 0.02},  # a row from before the field
+    ]
+    text = write_summary(rows, tmp_path, "test")
+    assert (
+        "Trials per physics (settings, URDFs' SHA-256): 120 Hz, 20 iterations, urdf a (2), "
+        "not recorded (before the sixteenth session) (1)."
+    ) in text
 
 
 def test_summary_counts_starts_that_lost_a_landmark(tmp_path):

@@ -1,5 +1,7 @@
 """LIDAR geometry, occlusion, ground removal, and culling == full scan."""
 
+import re
+
 import numpy as np
 import pytest
 
@@ -541,9 +543,9 @@ def com_shifted_urdf(tmp_path, body, dx):
     """A copy of ``BODY_URDFS[body]`` with the base's centre of mass ``dx`` m ahead of the axle."""
     src = BODY_URDFS[body]
     text = src.read_text()
-    old = '<origin xyz="0 0 0" rpy="0 0 0"/>\n      <mass value="9.0"/>'
-    assert text.count(old) == 1
-    text = text.replace(old, f'<origin xyz="{dx} 0 0" rpy="0 0 0"/>\n      <mass value="9.0"/>')
+    com = re.compile(r'<origin xyz="[^"]*" rpy="0 0 0"/>(\n      <mass value="9.0"/>)')
+    assert len(com.findall(text)) == 1
+    text = com.sub(rf'<origin xyz="{dx} 0 0" rpy="0 0 0"/>\1', text)
     text = text.replace('filename="meshes/', f'filename="{src.parent / "meshes"}/')
     out = tmp_path / f"{body}_com{dx}.urdf"
     out.write_text(text)
@@ -551,14 +553,15 @@ def com_shifted_urdf(tmp_path, body, dx):
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.03])
-def test_culling_equals_full_scan_with_the_centre_of_mass_off_the_axle(
+def test_culling_equals_full_scan_with_the_centre_of_mass_elsewhere(
     noise, rng, tmp_path, monkeypatch
 ):
-    """pybullet reports a base pose at its centre of mass: with it 5 cm behind the axle (robots and
-    beacons alike) the link shapes move with it, the maps stay those of the full scan, and
-    ``poses()`` still gives the axle centres the robots were placed at."""
+    """pybullet reports a base pose at its centre of mass: with it 10 cm behind the axle instead
+    of the shipped 5 cm (robots and beacons alike) the link shapes move with it, the maps stay
+    those of the full scan, and ``poses()`` still gives the axle centres the robots were placed
+    at."""
     for body in ("robot", "beacon"):
-        monkeypatch.setitem(BODY_URDFS, body, com_shifted_urdf(tmp_path, body, -0.05))
+        monkeypatch.setitem(BODY_URDFS, body, com_shifted_urdf(tmp_path, body, -0.1))
     scenes = [(*random_scene(rng, n), None, "robot") for n in (5, 9, 12)]
     scenes.append(
         (np.array([[0.0, 0.0], [0.62, 0.0], [0.0, 0.63]]), np.array([0.0, 1.0, 2.0]), None, "robot")
@@ -575,7 +578,7 @@ def test_culling_equals_full_scan_with_the_centre_of_mass_off_the_axle(
     world = World()
     try:
         world.build(pos, head, np.zeros(len(pos), bool))
-        assert np.allclose(world.com_offsets, [-0.05, 0.0, 0.0], atol=1e-9)
+        assert np.allclose(world.com_offsets, [-0.1, 0.0, 0.0], atol=1e-9)
         assert np.abs(world.poses()[0] - pos).max() < 0.005
     finally:
         world.close()
@@ -583,7 +586,7 @@ def test_culling_equals_full_scan_with_the_centre_of_mass_off_the_axle(
 
 def test_bodies_with_different_centres_of_mass_are_refused(tmp_path, monkeypatch):
     """The culling shares one set of link shapes: robots and beacons must agree on the offset."""
-    monkeypatch.setitem(BODY_URDFS, "robot", com_shifted_urdf(tmp_path, "robot", -0.05))
+    monkeypatch.setitem(BODY_URDFS, "robot", com_shifted_urdf(tmp_path, "robot", 0.0))
     world = World(landmark_body="beacon")
     try:
         world.build(np.array([[0.0, 0.0], [2.0, 0.0]]), np.zeros(2), np.array([False, True]))

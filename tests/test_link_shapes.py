@@ -6,7 +6,7 @@ import pytest
 
 from bulletform.sim.culling_kernel import inner_entries, intervals, shape_table
 from bulletform.sim.link_shapes import P3DX_INNER, P3DX_OUTER, SHRINK_M, in_com_frame
-from bulletform.sim.world import robot_link_bounds
+from bulletform.sim.world import World, robot_link_bounds
 
 
 def sampled_interval(origin, d, inside_fn, t_max=5.0, samples=20001):
@@ -109,10 +109,24 @@ def bounding_half(shape):
     return np.asarray(centre), h
 
 
+def axle_frame_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """:func:`robot_link_bounds` (base frame: centre of mass, 5 cm behind the axle in p3dx.urdf)
+    moved to the axle frame of the shape tables, by the offset pybullet reads from the URDF."""
+    lo, hi = robot_link_bounds()
+    world = World()
+    try:
+        world.build(np.zeros((1, 2)), np.zeros(1), np.array([True]))
+        com = world.com_offsets[0]
+    finally:
+        world.close()
+    assert np.allclose(com, [-0.05, 0.0, 0.0], atol=1e-9)
+    return lo + com, hi + com
+
+
 def test_inner_inside_outer_and_outer_shapes_reach_the_link_boxes(rng):
     """Each inner shape lies inside its outer shape (sampled points), and each outer shape's
     bounding box overlaps its link's culling box (Bullet AABB) on every axis."""
-    lo, hi = robot_link_bounds()
+    lo, hi = axle_frame_bounds()
     assert len(P3DX_INNER) == len(P3DX_OUTER) == len(lo) == 5
     for k, (inner, outer) in enumerate(zip(P3DX_INNER, P3DX_OUTER, strict=True)):
         c, h = bounding_half(inner)
@@ -130,7 +144,7 @@ def test_inner_inside_outer_and_outer_shapes_reach_the_link_boxes(rng):
 
 def test_inner_shapes_lie_inside_the_link_boxes():
     """Each inner shape's bounding box lies inside its link's culling box (Bullet AABB)."""
-    lo, hi = robot_link_bounds()
+    lo, hi = axle_frame_bounds()
     for k, shape in enumerate(P3DX_INNER):
         c, h = bounding_half(shape)
         assert np.all(lo[k] <= c - h) and np.all(c + h <= hi[k]), k
@@ -154,4 +168,4 @@ def test_in_com_frame_by_hand():
     assert moved[0][0] == "box" and moved[0][2] == box[2]
     assert moved[0][1] == pytest.approx((0.05, 0.0, 0.041))
     assert moved[2][1] == pytest.approx((0.05, 0.1655, -0.01)) and moved[2][2] == wheel[2]
-    assert in_com_frame(P3DX_INNER, (0.0, 0.0, 0.0)) == P3DX_INNER  # p3dx.urdf: COM on the axle
+    assert in_com_frame(P3DX_INNER, (0.0, 0.0, 0.0)) == P3DX_INNER  # a centre of mass on the axle

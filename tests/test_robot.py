@@ -57,9 +57,13 @@ def test_parameters_read_back_through_pybullet():
 )
 def test_motion_follows_kinematic_model(wheels):
     """After a 0.25 s spin-up (the wheels slip while acceleration is friction-limited, about mu*g),
-    2 s of constant wheel speeds follow eq. (1) within 16 cm and 12 degrees.
-    Measured: straight 0.9 cm / 0.0 deg, in place 0.5 cm / 10.9 deg, arcs 2.8-14.3 cm / 3.3-10.8 deg
-    (the tyres scrub in turns; see urdf/README.md). A known gap, not a target."""
+    2 s of constant wheel speeds follow eq. (1) within 12 cm and 12 degrees.
+    Measured (120 Hz, 20 solver iterations, centre of mass 5 cm behind the axle, caster friction
+    0.02, 0.2 s settling): straight 2.4 cm / 0.1 deg, in place 1.5 cm / 2.7 deg, arcs 4.0-9.0 cm /
+    0.2-9.9 deg; with 0.1-0.5 s of settling up to 9.5 cm and 10.3 deg (arc left): the spin-up slip
+    is sensitive to the start (the tyres scrub in turns; see urdf/README.md). A known gap, not a
+    target; the former robot and physics (centre of mass on the axle, 240 Hz, 50 iterations)
+    measured 0.5 cm / 10.9 deg in place and 14.3 cm / 10.8 deg on the right arc."""
     world = World(dt=0.05)
     try:
         world.build(np.array([[0.5, -1.0]]), np.array([0.3]), np.array([False]))
@@ -72,8 +76,48 @@ def test_motion_follows_kinematic_model(wheels):
             world.step()
         pos, yaw = world.poses()
         model = integrate(start, np.array(wheels), 2.0, dt=1e-3)
-        assert np.linalg.norm(pos[0] - model[:2]) < 0.16
+        assert np.linalg.norm(pos[0] - model[:2]) < 0.12
         assert abs(np.angle(np.exp(1j * (yaw[0] - model[2])))) < np.radians(12)
     finally:
         world.close()
         world.close()  # idempotent
+
+
+def test_robots_at_rest_stay_put():
+    """Three robots with zero wheel speeds for 10 s neither turn nor slide: less than 0.2 deg and
+    1 mm. Measured 0.03 deg / 0.12 mm; with a frictionless caster (before the sixteenth session)
+    they turned by 2.1-5.0 deg at 20 solver iterations, 0.5-1.3 deg at 50 (120 Hz), see
+    urdf/README.md, "Physics settings"."""
+    world = World()
+    try:
+        world.build(
+            np.array([[0.5, -1.0], [3, 3], [-3, 2]]), np.array([0.3, -0.3, 2.0]), np.zeros(3, bool)
+        )
+        p0, y0 = world.poses()
+        for _ in range(200):
+            world.step()
+        p1, y1 = world.poses()
+    finally:
+        world.close()
+    assert np.degrees(np.abs(np.angle(np.exp(1j * (y1 - y0))))).max() < 0.2
+    assert np.linalg.norm(p1 - p0, axis=1).max() < 1e-3
+
+
+def test_centre_of_mass_behind_the_axle_keeps_the_robot_level():
+    """Under the expert (5 robots, 10 s from seed 0) the robots stay level: fewer than 1 % of
+    robot-steps pitched beyond 5 deg (measured 0.1 %, median 0.24 deg). The former URDF, centre of
+    mass on the axle, tipped onto its nose: 48 % beyond 5 deg, median 3.9 deg, up to 16 deg."""
+    from bulletform.envs import FormationEnv
+
+    env = FormationEnv(num_robots=5, observe=False)
+    try:
+        _, info = env.reset(seed=0)
+        pitch = []
+        for _ in range(200):
+            _, _, _, _, info = env.step(info["expert_action"])
+            for body in env.world.robots:
+                _, q = p.getBasePositionAndOrientation(body, physicsClientId=env.world.client)
+                pitch.append(p.getEulerFromQuaternion(q)[1])
+    finally:
+        env.close()
+    assert np.mean(np.degrees(np.abs(pitch)) > 5.0) < 0.01

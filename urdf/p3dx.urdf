@@ -5,7 +5,7 @@
 <robot name="p3dx">
   <link name="base_link">
     <inertial>
-      <origin xyz="0 0 0" rpy="0 0 0"/>
+      <origin xyz="-0.05 0 0" rpy="0 0 0"/>
       <mass value="9.0"/>
       <inertia ixx="0.0866" ixy="0" ixz="0" iyy="0.1788" iyz="0" izz="0.2183"/>
     </inertial>
@@ -68,7 +68,7 @@
 
   <link name="caster">
     <contact>
-      <lateral_friction value="0.0"/>
+      <lateral_friction value="0.02"/>
       <rolling_friction value="0.0"/>
       <spinning_friction value="0.0"/>
     </contact>

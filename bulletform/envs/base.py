@@ -19,7 +19,7 @@ from bulletform.constants import (
 from bulletform.graph import gabriel_edges
 from bulletform.occupancy import MAP_SIZE
 from bulletform.sim.lidar import Lidar, LidarConfig
-from bulletform.sim.world import World
+from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, World
 from bulletform.tasks import Task
 
 
@@ -66,9 +66,10 @@ class FormationEnvBase(gym.Env):
         render_mode: str | None = None,
         observe: bool = True,
         start_radius: float = START_RADIUS_M,
-        physics_hz: float = 240.0,
+        physics_hz: float = PHYSICS_HZ,
         render_size: int = 480,
         landmark_body: str = "robot",
+        solver_iterations: int = SOLVER_ITERATIONS,
     ):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
@@ -87,7 +88,7 @@ class FormationEnvBase(gym.Env):
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
         self.landmark_body = landmark_body  # "robot" (paper) or "beacon" (LIDAR-distinct drum)
-        self.world = World(dt, physics_hz, landmark_body)
+        self.world = World(dt, physics_hz, landmark_body, solver_iterations)
         self.observation_space = spaces.Dict(
             {
                 "occupancy": spaces.Box(0, 1, (n, MAP_SIZE, MAP_SIZE), np.uint8),

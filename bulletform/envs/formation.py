@@ -49,7 +49,8 @@ class FormationEnv(FormationEnvBase):
     ``num_robots`` (5, any integer >= 2), ``d_star`` (2.0 m), ``dt`` (0.05 s), ``max_wheel_speed``
     (1.2 m/s), ``lidar`` (:class:`~bulletform.sim.lidar.LidarConfig` or dict), ``render_mode``
     (None or "rgb_array"), ``observe`` (True; False skips the LIDAR and returns empty maps),
-    ``start_radius`` (5.0 m), ``physics_hz`` (240), ``render_size`` (480 px), ``landmark_body``
+    ``start_radius`` (5.0 m), ``physics_hz`` (120), ``solver_iterations`` (20, per physics substep),
+    ``render_size`` (480 px), ``landmark_body``
     ("robot", the paper's stationary P3-DX; or "beacon", a stationary P3-DX carrying a drum of
     radius 0.4 m at 0.40-0.80 m height that other robots' LIDARs tell apart from a robot — it
     matters only for the line and circle tasks, whose landmarks it shapes; ``urdf/README.md``).
@@ -57,6 +58,10 @@ class FormationEnv(FormationEnvBase):
 
     ## Version History
     * v0: initial version.
+    * v0, sixteenth session: physics at 120 Hz with 20 solver iterations (was 240 Hz, 50) and the
+      P3-DX's centre of mass 5 cm behind the axle (was on it, so the robot tipped onto its nose);
+      trajectories differ from earlier ones. ``physics_hz=240, solver_iterations=50`` restores
+      the former settings, the former URDF is in git history (``urdf/README.md``).
 
     ## Example
     >>> import gymnasium as gym, bulletform

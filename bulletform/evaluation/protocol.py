@@ -160,6 +160,7 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
     env_kwargs = {} if controller == "expert" else controller.env_kwargs
     if env_kwargs:
         extra["env_kwargs"] = env_kwargs
+    extra["physics"] = _physics_of(env_kwargs)
     res = run_trial(
         trial.task,
         controller,
@@ -234,8 +235,21 @@ def policy_fingerprint(name_or_path: str | Path) -> str:
     return hashlib.sha256(resolve(name_or_path).read_bytes()).hexdigest()
 
 
+def _physics_of(env_kwargs: dict) -> str:
+    """The physics signature (settings and URDFs) a trial with these env kwargs runs on."""
+    from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, physics_signature
+
+    return physics_signature(
+        env_kwargs.get("physics_hz", PHYSICS_HZ),
+        env_kwargs.get("solver_iterations", SOLVER_ITERATIONS),
+    )
+
+
 def _still_valid(row: dict, fingerprints: dict[str, str]) -> bool:
-    """A finished row can be reused if it is an expert trial or was run with today's weights."""
+    """A finished row can be reused if it ran on today's physics and URDFs (rows from before the
+    ``physics`` field ran on older ones) and is an expert trial or ran with today's weights."""
+    if row.get("physics") != _physics_of(row.get("env_kwargs") or {}):
+        return False
     ctrl = row.get("controller")
     return ctrl == "expert" or (
         ctrl in fingerprints and row.get("policy_sha256") == fingerprints[ctrl]
@@ -257,7 +271,8 @@ def run_trials(
     were kept from ``trials.jsonl``.
 
     With ``resume``, a finished learned trial is run again when its policy file's SHA-256 differs
-    from the one recorded in its row (or the row records none).
+    from the one recorded in its row (or the row records none), and any finished trial when its
+    row's ``physics`` signature (:func:`~bulletform.sim.world.physics_signature`) is not today's.
 
     ``backend``: ``"local"`` (``workers`` processes) or ``"ray"`` (Ray tasks; ``address`` of a
     running cluster, or None for a local Ray with ``workers`` CPUs).
@@ -288,7 +303,8 @@ def run_trials(
                 done.pop(key, None)
         if stale:
             print(
-                f"resume: {len(stale)} finished trial(s) ran with other weights; running them again"
+                f"resume: {len(stale)} finished trial(s) ran with other weights or physics;"
+                " running them again"
             )
     elif path.exists():
         path.unlink()

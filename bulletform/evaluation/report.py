@@ -145,6 +145,11 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
         f" them): {listed}.",
         "",
     ]
+    physics = Counter(
+        r.get("physics", "not recorded (before the sixteenth session)") for r in results
+    )
+    listed = ", ".join(f"{c} ({n})" for c, n in sorted(physics.items()))
+    lines += [f"Trials per physics (settings, URDFs' SHA-256): {listed}.", ""]
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
     for expert in (False, True):
         name = "expert" if expert else "learned policy (trained with N = 5)"

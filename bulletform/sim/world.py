@@ -1,12 +1,15 @@
 """A pybullet DIRECT world: ground plane plus N P3-DX robots with velocity-driven wheels.
 
 One client per World; every call passes ``physicsClientId``. Physics runs at ``physics_hz``
-with ``round(physics_hz * dt)`` substeps per control period. Landmarks (fixed robots) are P3-DXs
-too, or with ``landmark_body="beacon"`` P3-DXs carrying a drum that LIDAR tells apart.
+(default 120 Hz) with ``round(physics_hz * dt)`` substeps per control period and
+``solver_iterations`` (default 20) constraint-solver iterations per substep. Landmarks (fixed
+robots) are P3-DXs too, or with ``landmark_body="beacon"`` P3-DXs carrying a drum that LIDAR
+tells apart.
 """
 
 from __future__ import annotations
 
+import hashlib
 from functools import cache
 from pathlib import Path
 
@@ -23,6 +26,22 @@ LEFT_WHEEL, RIGHT_WHEEL = 0, 1  # joint indices in p3dx.urdf
 WHEEL_MAX_TORQUE_NM = (
     40.0  # motor torque limit; strong enough to track commands within a substep or two
 )
+# Physics defaults since the sixteenth session (urdf/README.md, "Physics settings"): with the
+# centre of mass behind the axle these follow eq. (1) more closely than the former 240 Hz / 50
+# iterations did with the tipping robot, at about a third of the cost
+PHYSICS_HZ = 120.0
+SOLVER_ITERATIONS = 20
+SETTLE_S = 0.2  # s of standing still after placing the robots (the caster comes to rest)
+
+
+@cache
+def physics_signature(
+    physics_hz: float = PHYSICS_HZ, solver_iterations: int = SOLVER_ITERATIONS
+) -> str:
+    """What a simulated trajectory depends on besides its seed and controller: the physics
+    settings and the robot and beacon URDFs (first 12 hex digits of their SHA-256)."""
+    urdfs = hashlib.sha256(b"".join(BODY_URDFS[k].read_bytes() for k in sorted(BODY_URDFS)))
+    return f"{physics_hz:g} Hz, {solver_iterations} iterations, urdf {urdfs.hexdigest()[:12]}"
 
 
 def robot_link_bounds(
@@ -66,21 +85,34 @@ def _link_bounds(urdf: str, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
 class World:
     """Owns one pybullet client. ``build()`` (re)creates the scene; ``close()`` is idempotent."""
 
-    def __init__(self, dt: float = 0.05, physics_hz: float = 240.0, landmark_body: str = "robot"):
+    def __init__(
+        self,
+        dt: float = 0.05,
+        physics_hz: float = PHYSICS_HZ,
+        landmark_body: str = "robot",
+        solver_iterations: int = SOLVER_ITERATIONS,
+    ):
         if landmark_body not in BODY_URDFS:
             raise ValueError(
                 f"landmark_body must be one of {sorted(BODY_URDFS)}, got {landmark_body!r}"
             )
         self.landmark_body = landmark_body  # what fixed robots look like: "robot" or "beacon"
+        if not (physics_hz > 0 and int(solver_iterations) == solver_iterations >= 1):
+            raise ValueError(
+                "physics_hz must be positive and solver_iterations a positive integer, got "
+                f"{physics_hz!r} and {solver_iterations!r}"
+            )
         self.dt = dt
         self.substeps = max(1, int(round(physics_hz * dt)))
         self.physics_dt = dt / self.substeps
+        self.solver_iterations = int(solver_iterations)
+        self.signature = physics_signature(physics_hz, self.solver_iterations)
         self.client = p.connect(p.DIRECT)
         self.robots: list[int] = []
         self.kinds: list[str] = []  # per robot: "robot" or "beacon" (a key of BODY_URDFS)
         self._boxes_for, self._boxes = None, None  # culling boxes of the shapes in self.kinds
         self.ground = -1
-        self.settle_substeps = 24  # 0.1 s at 240 Hz of standing still after placing the robots
+        self.settle_substeps = max(1, int(round(SETTLE_S / self.physics_dt)))
 
     def build(self, positions: np.ndarray, headings: np.ndarray, fixed: np.ndarray) -> None:
         """Reset the simulation and place one robot per row of ``positions (N, 2)`` m, ``headings (N,)`` rad.
@@ -93,6 +125,7 @@ class World:
         p.setPhysicsEngineParameter(
             fixedTimeStep=self.physics_dt,
             numSubSteps=0,
+            numSolverIterations=self.solver_iterations,
             deterministicOverlappingPairs=1,
             physicsClientId=c,
         )
