@@ -93,6 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
         "full wheel speed (an output stage after the network; default 0 = off)",
     )
     ap.add_argument("--no-figures", action="store_true", help="skip PNG/GIF figures")
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="with --config: run nothing, write summary.md, results.json and figures from the "
+        "trials already finished in --out (those --resume would keep), e.g. after an interruption",
+    )
     return ap
 
 
@@ -181,6 +187,9 @@ def main(argv: list[str] | None = None) -> int:
             "error: --handover takes seconds >= 0, for a one-off run (no --config)", file=sys.stderr
         )
         return 2
+    if args.report_only and not args.config:
+        print("error: --report-only needs --config", file=sys.stderr)
+        return 2
     if args.forward_deadband and args.config:
         print("error: --forward-deadband is for a one-off run (no --config)", file=sys.stderr)
         return 2
@@ -190,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         from bulletform.evaluation.protocol import (
             build_trials,
             check_policies,
+            finished_rows,
             load_protocol,
             run_trials,
         )
@@ -208,6 +218,22 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out or f"reports/{Path(args.config).stem}")
+    if args.report_only:
+        rows = finished_rows(trials, out)
+        if not rows:
+            print(f"error: no finished trials of {args.config} in {out}", file=sys.stderr)
+            return 2
+        header = (
+            f"`{args.config}`, partial: {len(rows)} of {len(trials)} trials finished "
+            "(--report-only; `--resume` runs the rest)"
+        )
+        write_summary(rows, out, header)
+        if not args.no_figures:
+            write_figures(rows, out)
+        print(
+            f"wrote {out}/summary.md, results.json, figures from {len(rows)} of {len(trials)} trials"
+        )
+        return 0
     t0 = time.time()
     stats: dict = {}
     rows = run_trials(

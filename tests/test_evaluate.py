@@ -392,3 +392,25 @@ def test_forward_deadband_cli_refuses_bad_input(capsys):
     assert "forward_deadband" in capsys.readouterr().err
     assert main(["--config", "evaluate/default.toml", "--forward-deadband", "0.05"]) == 2
     assert "one-off" in capsys.readouterr().err
+
+
+def test_report_only_writes_a_partial_report_and_runs_nothing(tmp_path, capsys):
+    from bulletform.evaluation.protocol import load_protocol
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(
+        "trials = 2\nduration_s = 2.0\nsizes = []\nexpert_sizes = [4]\n"
+        "scalability_sizes = []\nshape_trials = 0\n"
+    )
+    trials = build_trials(load_protocol(cfg))
+    assert len(trials) == 2
+    out = tmp_path / "r"
+    args = ["--config", str(cfg), "--out", str(out), "--report-only", "--no-figures"]
+    assert main(args) == 2 and "no finished trials" in capsys.readouterr().err
+    run_trials(trials[:1], out, workers=1)  # as if interrupted after one trial
+    before = (out / "trials.jsonl").read_text()
+    assert main(args) == 0
+    assert (out / "trials.jsonl").read_text() == before  # nothing ran
+    text = (out / "summary.md").read_text()
+    assert "partial: 1 of 2 trials finished" in text
+    assert main(["--report-only"]) == 2

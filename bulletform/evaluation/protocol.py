@@ -256,6 +256,37 @@ def _still_valid(row: dict, fingerprints: dict[str, str]) -> bool:
     )
 
 
+def _finished(path: Path, trials: list[Trial]) -> tuple[dict[str, dict], set[str]]:
+    """Rows of ``trials.jsonl`` that can be reused (key -> latest valid row), and the keys whose
+    latest row ran with other weights or physics."""
+    fingerprints = {
+        c: policy_fingerprint(c) for c in sorted({t.controller for t in trials}) if c != "expert"
+    }
+    done: dict[str, dict] = {}
+    stale: set[str] = set()
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+            key = row["key"]
+        except (json.JSONDecodeError, KeyError, TypeError):
+            continue  # a line cut by an interruption
+        if _still_valid(row, fingerprints):
+            done[key] = row
+            stale.discard(key)
+        else:
+            stale.add(key)
+            done.pop(key, None)
+    return done, stale
+
+
+def finished_rows(trials: list[Trial], out_dir: Path) -> list[dict]:
+    """The rows of ``trials`` already in ``out_dir/trials.jsonl`` that ``--resume`` would keep,
+    in trial order (none when the file is missing): what a partial report is made of."""
+    path = Path(out_dir) / "trials.jsonl"
+    done = _finished(path, trials)[0] if path.exists() else {}
+    return [done[t.key] for t in trials if t.key in done]
+
+
 def run_trials(
     trials: list[Trial],
     out_dir: Path,
@@ -283,24 +314,9 @@ def run_trials(
     records = out_dir / "records"
     records.mkdir(exist_ok=True)
     path = out_dir / "trials.jsonl"
-    fingerprints = {
-        c: policy_fingerprint(c) for c in sorted({t.controller for t in trials}) if c != "expert"
-    }
     done: dict[str, dict] = {}
     if resume and path.exists():
-        stale: set[str] = set()  # keys whose latest row ran with other weights
-        for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-                key = row["key"]
-            except (json.JSONDecodeError, KeyError, TypeError):
-                continue  # a line cut by an interruption
-            if _still_valid(row, fingerprints):
-                done[key] = row
-                stale.discard(key)
-            else:
-                stale.add(key)
-                done.pop(key, None)
+        done, stale = _finished(path, trials)
         if stale:
             print(
                 f"resume: {len(stale)} finished trial(s) ran with other weights or physics;"
