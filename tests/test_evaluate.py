@@ -408,6 +408,14 @@ def test_report_only_writes_a_partial_report_and_runs_nothing(tmp_path, capsys):
     args = ["--config", str(cfg), "--out", str(out), "--report-only", "--no-figures"]
     assert main(args) == 2 and "no finished trials" in capsys.readouterr().err
     run_trials(trials[:1], out, workers=1)  # as if interrupted after one trial
+    path = tmp_path / "tri.pt"
+    save_policy(path, FormationPolicy(), {"task": "triangulation"})
+    other = [Trial("table2", "triangulation", str(path), 4, 77, 0.5)]  # another protocol's row
+    run_trials(other, out, workers=1, resume=True)
+    capsys.readouterr()
+    assert run_trials(trials[:1], out, workers=1, resume=True) and "other weights" not in (
+        capsys.readouterr().out
+    )  # that row is not this protocol's to rerun
     before = (out / "trials.jsonl").read_text()
     assert main(args) == 0
     assert (out / "trials.jsonl").read_text() == before  # nothing ran

@@ -257,8 +257,9 @@ def _still_valid(row: dict, fingerprints: dict[str, str]) -> bool:
 
 
 def _finished(path: Path, trials: list[Trial]) -> tuple[dict[str, dict], set[str]]:
-    """Rows of ``trials.jsonl`` that can be reused (key -> latest valid row), and the keys whose
-    latest row ran with other weights or physics."""
+    """Rows of ``trials.jsonl`` that can be reused (key -> latest valid row), and the keys of
+    ``trials`` whose latest row ran with other weights or physics (rows of other trials, e.g. of
+    a protocol sharing the folder, are neither)."""
     fingerprints = {
         c: policy_fingerprint(c) for c in sorted({t.controller for t in trials}) if c != "expert"
     }
@@ -276,7 +277,7 @@ def _finished(path: Path, trials: list[Trial]) -> tuple[dict[str, dict], set[str
         else:
             stale.add(key)
             done.pop(key, None)
-    return done, stale
+    return done, stale & {t.key for t in trials}
 
 
 def finished_rows(trials: list[Trial], out_dir: Path) -> list[dict]:
