@@ -106,7 +106,6 @@ class World:
         self.substeps = max(1, int(round(physics_hz * dt)))
         self.physics_dt = dt / self.substeps
         self.solver_iterations = int(solver_iterations)
-        self.signature = physics_signature(physics_hz, self.solver_iterations)
         self.client = p.connect(p.DIRECT)
         self.robots: list[int] = []
         self.kinds: list[str] = []  # per robot: "robot" or "beacon" (a key of BODY_URDFS)
