@@ -31,3 +31,23 @@ def cpu_isa() -> str:
         return str(torch.backends.cpu.get_cpu_capability())
     except (ImportError, AttributeError, RuntimeError):
         return "unknown"
+
+
+@lru_cache(maxsize=1)
+def cpu_has_bf16() -> bool | None:
+    """Whether the CPU does bfloat16 arithmetic (the ``avx512_bf16`` or ``amx_bf16`` flag of
+    ``/proc/cpuinfo``); ``None`` where the flags cannot be read. Without it torch emulates bf16
+    autocast, which on this project's AVX2 machine made the CNN about 15x slower than fp32."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    return bf16_in_flags(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return None
+
+
+def bf16_in_flags(flags: list[str]) -> bool:
+    """True if a ``/proc/cpuinfo`` flag list names a bfloat16 unit (AVX-512 BF16 or AMX-BF16)."""
+    return "avx512_bf16" in flags or "amx_bf16" in flags

@@ -46,6 +46,17 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def precision_warning(cfg: TrainConfig, has_bf16: bool | None) -> str | None:
+    """A warning when ``bf16`` is on and the CPU has no bfloat16 unit (``has_bf16`` False), else None."""
+    if cfg.bf16 and has_bf16 is False:
+        return (
+            "warning: bf16 = true, but this CPU has no bfloat16 unit (no avx512_bf16 or amx_bf16 "
+            "flag): torch emulates it, and the CNN runs many times slower than in fp32. "
+            "Add --set bf16=false unless you resume a run that used bf16."
+        )
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -53,6 +64,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    from bulletform.machine import cpu_has_bf16
+
+    warning = precision_warning(cfg, cpu_has_bf16())
+    if warning:
+        print(warning, file=sys.stderr)
     from bulletform.learning.dagger import CHECKPOINT, DaggerTrainer
 
     resume = args.resume or (args.resume_if_exists and (Path(args.run_dir) / CHECKPOINT).exists())

@@ -471,3 +471,18 @@ def test_mirror_augment_trains_and_resumes_identically(tmp_path):
     w = [load_policy(tmp_path / r / "policy.pt").model.state_dict() for r in "abc"]
     assert all(torch.equal(w[0][k], w[1][k]) for k in w[0])
     assert not all(torch.equal(w[0][k], w[2][k]) for k in w[0])  # the mirroring took part
+
+
+def test_bf16_on_a_cpu_without_bf16_units_warns():
+    from bulletform.machine import bf16_in_flags
+    from bulletform.train import precision_warning
+
+    # /proc/cpuinfo flag lists: an AVX2-only Zen 3, and a Sapphire Rapids with AMX
+    assert not bf16_in_flags("fpu sse2 avx avx2 fma".split())
+    assert bf16_in_flags("avx2 avx512f avx512_bf16 amx_tile".split())
+    assert bf16_in_flags("avx2 amx_bf16 amx_tile".split())
+    on, off = make_config({"bf16": True}), make_config({"bf16": False})
+    assert "bf16=false" in precision_warning(on, False)
+    assert precision_warning(on, True) is None
+    assert precision_warning(on, None) is None  # flags unreadable: say nothing
+    assert precision_warning(off, False) is None
