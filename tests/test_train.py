@@ -1,6 +1,7 @@
 """DAgger trainer smoke runs: resume is exact, bad configs and run dirs are refused."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -486,3 +487,12 @@ def test_bf16_on_a_cpu_without_bf16_units_warns():
     assert precision_warning(on, True) is None
     assert precision_warning(on, None) is None  # flags unreadable: say nothing
     assert precision_warning(off, False) is None
+    # this machine's answer agrees with its own flags, read here independently
+    info = Path("/proc/cpuinfo")
+    if info.exists():
+        from bulletform.machine import cpu_has_bf16
+
+        flags = next((ln for ln in info.read_text().splitlines() if ln.startswith("flags")), None)
+        if flags is not None:
+            want = any(f in flags.split(":", 1)[1].split() for f in ("avx512_bf16", "amx_bf16"))
+            assert cpu_has_bf16() is want
