@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -102,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
-def one_off(args) -> int:
+def one_off(args, argv: list[str] | None = None) -> int:
     from bulletform.evaluation.protocol import Trial, check_policies, run_trials
     from bulletform.evaluation.report import circle_centre_lines
 
@@ -138,8 +139,14 @@ def one_off(args) -> int:
     out = Path(
         args.out or f"reports/oneoff-{args.task}-{'expert' if ctrl == 'expert' else 'learned'}"
     )
-    rows = run_trials(trials, out, args.workers, args.resume, args.backend, args.address)
+    t0 = time.time()
+    stats: dict = {}
+    rows = run_trials(
+        trials, out, args.workers, args.resume, args.backend, args.address, stats=stats
+    )
+    wall = time.time() - t0
     ge = 100 * np.array([r["group_error"] for r in rows])
+    lines = []
 
     def med(key):
         v = [r[key] for r in rows if r[key] is not None]
@@ -149,25 +156,41 @@ def one_off(args) -> int:
             else "never"
         )
 
-    print(
+    lines.append(
         f"{args.task}, {ctrl}, N = {rows[0]['num_robots']}, {len(rows)} trials of {duration:.0f} s"
     )
-    print(f"  success@5%  = {100 * np.mean([r['success_5'] for r in rows]):.1f} %")
-    print(f"  success@10% = {100 * np.mean([r['success_10'] for r in rows]):.1f} %")
-    print(
+    lines.append(f"  success@5%  = {100 * np.mean([r['success_5'] for r in rows]):.1f} %")
+    lines.append(f"  success@10% = {100 * np.mean([r['success_10'] for r in rows]):.1f} %")
+    lines.append(
         f"  Ē_g/d*      = median {np.median(ge):.2f} % [IQR {np.percentile(ge, 25):.2f}-{np.percentile(ge, 75):.2f}], "
         f"mean {ge.mean():.2f} ± {ge.std(ddof=1) if len(ge) > 1 else 0:.2f} %"
     )
     if args.handover:
         he = 100 * np.array([r["handover_error"] for r in rows])
-        print(
+        lines.append(
             f"  E_g/d* at the hand-over ({args.handover:g} s) = median {np.median(he):.2f} %, max {he.max():.2f} %"
         )
-    print(f"  T_converge(5%) = {med('t_converge_5')}")
-    print(f"  T_settle(5%)   = {med('t_settle_5')}")
+    lines.append(f"  T_converge(5%) = {med('t_converge_5')}")
+    lines.append(f"  T_settle(5%)   = {med('t_settle_5')}")
     for line in circle_centre_lines(rows):
-        print(f"  {line}")
+        lines.append(f"  {line}")
+    print("\n".join(lines))
     (out / "results.json").write_text(json.dumps(rows, indent=1))
+    command = " ".join(
+        ["python -m bulletform.evaluate", *map(shlex.quote, sys.argv[1:] if argv is None else argv)]
+    )
+    cpus = sorted(
+        {f"{r.get('cpu', 'not recorded')} ({r.get('cpu_isa', 'not recorded')})" for r in rows}
+    )
+    (out / "summary.md").write_text(
+        f"# One-off evaluation\n\n`{command}`\n\n{len(rows)} trials (seeds {trials[0].seed}–"
+        f"{trials[-1].seed}): {stats['ran']} run in {wall / 60:.1f} min on {args.workers} "
+        f"workers, {stats['reused']} kept from an earlier run (--resume); CPU: {', '.join(cpus)}."
+        "\n\n```\n"
+        + "\n".join(lines)
+        + "\n```\n\nPer-start rows: `trials.jsonl`; compare folders with `python -m bulletform.compare`.\n"
+    )
+    print(f"\nwrote {out}/summary.md, results.json ({wall:.0f} s)")
     return 0
 
 
@@ -195,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         if args.config is None:
-            return one_off(args)
+            return one_off(args, argv)
         from bulletform.evaluation.protocol import (
             build_trials,
             check_policies,

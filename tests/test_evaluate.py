@@ -127,7 +127,18 @@ def test_expert_one_off_cli(tmp_path, capsys):
         )
         == 0
     )
-    assert "success@10%" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "success@10%" in printed
+    # the printed summary is also written into --out, with the command and the run's seeds
+    summary = (tmp_path / "summary.md").read_text()
+    rows = [json.loads(line) for line in (tmp_path / "trials.jsonl").read_text().splitlines()]
+    assert [r["seed"] for r in rows] == [1000, 1001]
+    assert "--controller expert --num-robots 4 --trials 2" in summary
+    assert "seeds 1000–1001): 2 run in" in summary and "0 kept from an earlier run" in summary
+    ok = 100 * sum(r["success_10"] for r in rows) / 2
+    assert f"success@10% = {ok:.1f} %" in summary
+    median = 100 * (rows[0]["group_error"] + rows[1]["group_error"]) / 2  # of two starts
+    assert f"median {median:.2f} %" in summary and summary.split("```")[1].strip() in printed
 
 
 def test_protocol_sizes():
