@@ -42,6 +42,32 @@ def occupancy_maps(
     return maps
 
 
+def to_world_frame(
+    maps: np.ndarray, headings: np.ndarray, resolution: float = RESOLUTION_M
+) -> np.ndarray:
+    """Turn each robot's egocentric map ``uint8 (N, S, S)`` to world-aligned axes (a compass).
+
+    Each occupied cell's centre, a body-frame offset from the robot, is rotated by the robot's
+    heading ``headings (N,)`` (rad) and binned again at the same resolution, so cell ``[i, j]``
+    then covers world-axis offsets ``x in [(i-50)*0.1, (i-49)*0.1)`` m and likewise ``y``. Still
+    centred on the robot; a cell binned twice may merge with a neighbour or leave a gap, and the
+    corners of the body-frame square that turn outside the map are dropped.
+    """
+    maps = np.asarray(maps)
+    size = maps.shape[-1]
+    out = np.zeros_like(maps)
+    n, i, j = np.nonzero(maps)
+    if len(n):
+        x = (i - size // 2 + 0.5) * resolution
+        y = (j - size // 2 + 0.5) * resolution
+        h = np.asarray(headings, dtype=float)[n]
+        c, s = np.cos(h), np.sin(h)
+        world = np.stack([c * x - s * y, s * x + c * y], axis=-1)
+        wi, wj, inside = cell_indices(world, size, resolution)
+        out[n[inside], wi[inside], wj[inside]] = 1
+    return out
+
+
 def in_map(points_xy: np.ndarray, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
     """``bool (N, M)``: world point ``m`` (``(M, 2)`` m) lies in the map square of robot ``n``
     (``positions (N, 2)`` m, ``headings (N,)`` rad), i.e. in one of its 100 x 100 cells. Geometry

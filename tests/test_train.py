@@ -93,6 +93,8 @@ def test_bad_configs_are_named():
         make_config({"episodes": "many"})
     with pytest.raises(ValueError, match="landmark_body"):
         make_config({"landmark_body": "tree"})
+    with pytest.raises(ValueError, match="map_frame"):
+        make_config({"map_frame": "north"})
     with pytest.raises(ValueError, match="eval_handover_s"):
         make_config({"eval_handover_s": 40.0, "eval_duration_s": 40.0})  # no time left to hold
 
@@ -496,3 +498,20 @@ def test_bf16_on_a_cpu_without_bf16_units_warns():
         if flags is not None:
             want = any(f in flags.split(":", 1)[1].split() for f in ("avx512_bf16", "amx_bf16"))
             assert cpu_has_bf16() is want
+
+
+def test_map_frame_reaches_the_env_and_the_policy_metadata(tmp_path):
+    """``map_frame = "world"`` trains on world-aligned maps and the saved policy asks for them;
+    the default writes nothing, so earlier policies' ``env_kwargs`` still agree (ensembles)."""
+    t = DaggerTrainer(load_config(SMOKE, ["map_frame=world", "task=line"]), tmp_path / "w")
+    try:
+        assert t.env.unwrapped.map_frame == "world"
+        assert t.env_kwargs == {"landmark_body": "robot", "map_frame": "world"}
+    finally:
+        t.close()
+    t = DaggerTrainer(load_config(SMOKE, []), tmp_path / "b")
+    try:
+        assert t.env.unwrapped.map_frame == "body"
+        assert t.env_kwargs == {"landmark_body": "robot"}
+    finally:
+        t.close()

@@ -17,7 +17,7 @@ from bulletform.constants import (
     START_RADIUS_M,
 )
 from bulletform.graph import gabriel_edges
-from bulletform.occupancy import MAP_SIZE
+from bulletform.occupancy import MAP_SIZE, to_world_frame
 from bulletform.sim.lidar import Lidar, LidarConfig
 from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, World
 from bulletform.tasks import Task
@@ -70,7 +70,10 @@ class FormationEnvBase(gym.Env):
         render_size: int = 480,
         landmark_body: str = "robot",
         solver_iterations: int = SOLVER_ITERATIONS,
+        map_frame: str = "body",
     ):
+        if map_frame not in ("body", "world"):
+            raise ValueError(f"map_frame must be 'body' or 'world', got {map_frame!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not (dt > 0 and max_wheel_speed > 0 and start_radius > 0):
@@ -88,6 +91,9 @@ class FormationEnvBase(gym.Env):
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
         self.landmark_body = landmark_body  # "robot" (paper) or "beacon" (LIDAR-distinct drum)
+        self.map_frame = (
+            map_frame  # "body" (paper: egocentric maps) or "world" (axes turned by a compass)
+        )
         self.world = World(dt, physics_hz, landmark_body, solver_iterations)
         self.observation_space = spaces.Dict(
             {
@@ -190,6 +196,8 @@ class FormationEnvBase(gym.Env):
                 self.world.ground,
                 self.world.body_boxes(),
             )
+            if self.map_frame == "world":
+                maps = to_world_frame(maps, head)
         else:
             maps = self._zero_maps.copy()
         self._state = (pos, head, edges)

@@ -53,8 +53,11 @@ class FormationEnv(FormationEnvBase):
     ``render_size`` (480 px), ``landmark_body``
     ("robot", the paper's stationary P3-DX; or "beacon", a stationary P3-DX carrying a drum of
     radius 0.4 m at 0.40-0.80 m height that other robots' LIDARs tell apart from a robot — it
-    matters only for the line and circle tasks, whose landmarks it shapes; ``urdf/README.md``).
-    Unknown keywords raise ``TypeError``; an unknown ``landmark_body`` raises ``ValueError``.
+    matters only for the line and circle tasks, whose landmarks it shapes; ``urdf/README.md``),
+    ``map_frame`` ("body", the paper's egocentric maps; or "world", each map turned to world axes
+    by its robot's heading, as with a compass: ``occupancy.to_world_frame``).
+    Unknown keywords raise ``TypeError``; an unknown ``landmark_body`` or ``map_frame`` raises
+    ``ValueError``.
 
     ## Version History
     * v0: initial version.

@@ -57,6 +57,9 @@ class TrainConfig:
     """LIDAR range noise during training, metres"""
     landmark_body: str = "robot"
     """what landmarks look like to LIDAR: robot (the paper's stationary P3-DX) or beacon (one carrying a drum)"""
+    map_frame: str = "body"
+    """the maps' axes: body (the paper's egocentric maps) or world (turned by each robot's heading,
+    as with a compass; ``occupancy.to_world_frame``)"""
     init_policy: str = ""
     """start a new run from these weights (a policy file or shipped name) instead of random ones"""
     prior_data: str = ""
@@ -97,6 +100,7 @@ class TrainConfig:
             "image_every": self.image_every >= 0,
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),
+            "map_frame": self.map_frame in ("body", "world"),
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
             "gnn_hops": 0 <= self.gnn_hops <= 4,

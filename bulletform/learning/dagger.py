@@ -74,6 +74,8 @@ class DaggerTrainer:
         self.run_dir = Path(run_dir)
         torch.set_num_threads(config.threads)
         self.env_kwargs = {"landmark_body": config.landmark_body}
+        if config.map_frame != "body":  # written only when set, so earlier policies' kwargs agree
+            self.env_kwargs["map_frame"] = config.map_frame
         self.env = make_env(
             config.task,
             config.num_robots if config.task == "triangulation" else None,
