@@ -59,7 +59,8 @@ class TrainConfig:
     """what landmarks look like to LIDAR: robot (the paper's stationary P3-DX) or beacon (one carrying a drum)"""
     map_frame: str = "body"
     """the maps' axes: body (the paper's egocentric maps) or world (turned by each robot's heading,
-    as with a compass; ``occupancy.to_world_frame``)"""
+    as with a compass; ``occupancy.to_world_frame``; such a map hides the robot's own heading, and
+    the line recipe failed on it, ``reports/line-compass/``)"""
     init_policy: str = ""
     """start a new run from these weights (a policy file or shipped name) instead of random ones"""
     prior_data: str = ""
