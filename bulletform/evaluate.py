@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def one_off(args, argv: list[str] | None = None) -> int:
     from bulletform.evaluation.protocol import Trial, check_policies, run_trials
-    from bulletform.evaluation.report import circle_centre_lines
+    from bulletform.evaluation.report import circle_centre_lines, cpu_listing
 
     trials_n = 10 if args.trials is None else args.trials
     duration = 60.0 if args.duration is None else args.duration
@@ -179,13 +179,10 @@ def one_off(args, argv: list[str] | None = None) -> int:
     command = " ".join(
         ["python -m bulletform.evaluate", *map(shlex.quote, sys.argv[1:] if argv is None else argv)]
     )
-    cpus = sorted(
-        {f"{r.get('cpu', 'not recorded')} ({r.get('cpu_isa', 'not recorded')})" for r in rows}
-    )
     (out / "summary.md").write_text(
         f"# One-off evaluation\n\n`{command}`\n\n{len(rows)} trials (seeds {trials[0].seed}–"
         f"{trials[-1].seed}): {stats['ran']} run in {wall / 60:.1f} min on {args.workers} "
-        f"workers, {stats['reused']} kept from an earlier run (--resume); CPU: {', '.join(cpus)}."
+        f"workers, {stats['reused']} kept from an earlier run (--resume); CPU: {cpu_listing(rows)}."
         "\n\n```\n"
         + "\n".join(lines)
         + "\n```\n\nPer-start rows: `trials.jsonl`; compare folders with `python -m bulletform.compare`.\n"

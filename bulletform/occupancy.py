@@ -60,9 +60,10 @@ def to_world_frame(
     if len(n):
         x = (i - size // 2 + 0.5) * resolution
         y = (j - size // 2 + 0.5) * resolution
+        # body -> world axes is world_to_body's rotation by minus the heading, about the robot
+        body = np.stack([x, y], axis=-1)[:, None, :]
         h = np.asarray(headings, dtype=float)[n]
-        c, s = np.cos(h), np.sin(h)
-        world = np.stack([c * x - s * y, s * x + c * y], axis=-1)
+        world = world_to_body(body, np.zeros((len(n), 2)), -h)[:, 0, :]
         wi, wj, inside = cell_indices(world, size, resolution)
         out[n[inside], wi[inside], wj[inside]] = 1
     return out

@@ -91,9 +91,8 @@ class FormationEnvBase(gym.Env):
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
         self.landmark_body = landmark_body  # "robot" (paper) or "beacon" (LIDAR-distinct drum)
-        self.map_frame = (
-            map_frame  # "body" (paper: egocentric maps) or "world" (axes turned by a compass)
-        )
+        # "body" (paper: egocentric maps) or "world" (axes turned by a compass)
+        self.map_frame = map_frame
         self.world = World(dt, physics_hz, landmark_body, solver_iterations)
         self.observation_space = spaces.Dict(
             {

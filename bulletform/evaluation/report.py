@@ -120,6 +120,15 @@ def landmark_view_lines(results: list[dict], lost_below: float = 0.5) -> list[st
     return out + ([""] if out else [])
 
 
+def cpu_listing(rows: list[dict]) -> str:
+    """``"AMD EPYC / AVX2 (20), ..."``: trials per CPU model / vector instruction set."""
+    cpus = Counter(
+        r.get("cpu", "not recorded") + (f" / {r['cpu_isa']}" if r.get("cpu_isa") else "")
+        for r in rows
+    )
+    return ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
+
+
 def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     lines = [
         f"# bulletform evaluation — {header}",
@@ -135,14 +144,9 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     if weights:
         listed = ", ".join(f"{c} `{h[:12]}`" for c, h in weights)
         lines += [f"Policies (SHA-256 of the weights file, first 12 hex digits): {listed}.", ""]
-    cpus = Counter(
-        r.get("cpu", "not recorded") + (f" / {r['cpu_isa']}" if r.get("cpu_isa") else "")
-        for r in results
-    )
-    listed = ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
     lines += [
         "Trials per CPU model / vector instruction set (learned trials are not bit-identical across"
-        f" them): {listed}.",
+        f" them): {cpu_listing(results)}.",
         "",
     ]
     physics = Counter(
