@@ -10,6 +10,8 @@ import numpy as np
 
 MAP_SIZE = 100  # cells per side
 RESOLUTION_M = 0.1  # cell edge length
+# a map's axes: egocentric (paper), world-aligned (to_world_frame), egocentric + compass mark (add_compass)
+MAP_FRAMES = ("body", "world", "compass")
 
 
 def world_to_body(points_xy: np.ndarray, position: np.ndarray, heading: np.ndarray) -> np.ndarray:
@@ -66,6 +68,40 @@ def to_world_frame(
         world = world_to_body(body, np.zeros((len(n), 2)), -h)[:, 0, :]
         wi, wj, inside = cell_indices(world, size, resolution)
         out[n[inside], wi[inside], wj[inside]] = 1
+    return out
+
+
+COMPASS_RING_CELLS = 2  # width of the map's border ring that carries the compass mark, cells
+COMPASS_ARC_RAD = np.deg2rad(6.0)  # half-width of the mark, as a bearing from the map's centre
+
+
+def _ring(size: int, width: int):
+    """Cells ``(i, j)`` of a map's outer ring ``width`` cells wide and their body-frame bearings (rad)."""
+    i, j = np.mgrid[0:size, 0:size]
+    edge = np.minimum(np.minimum(i, j), np.minimum(size - 1 - i, size - 1 - j))
+    ri, rj = np.nonzero(edge < width)
+    return ri, rj, np.arctan2(rj - size / 2 + 0.5, ri - size / 2 + 0.5)
+
+
+def add_compass(
+    maps: np.ndarray,
+    headings: np.ndarray,
+    width: int = COMPASS_RING_CELLS,
+    arc: float = COMPASS_ARC_RAD,
+) -> np.ndarray:
+    """Egocentric maps ``uint8 (N, S, S)`` with a compass mark: the outer ring ``width`` cells wide
+    is cleared, then its cells whose bearing from the map's centre lies within ``arc`` rad of world
+    +x are set. World +x lies at body-frame bearing ``-heading`` (``headings (N,)``, rad), so the
+    mark gives each robot its heading while the rest of the map stays egocentric. What LIDAR put in
+    the ring (returns 4.8-5 m ahead or aside) is lost."""
+    out = np.array(maps, dtype=np.uint8, copy=True)
+    size = out.shape[-1]
+    ri, rj, bearing = _ring(size, width)
+    out[:, ri, rj] = 0
+    east = -np.asarray(headings, dtype=float)[:, None]
+    off = np.abs(np.angle(np.exp(1j * (bearing[None, :] - east))))
+    n, k = np.nonzero(off <= arc)
+    out[n, ri[k], rj[k]] = 1
     return out
 
 

@@ -1,10 +1,10 @@
-"""World-aligned maps (``map_frame="world"``): each robot's map turned by its heading, as with a compass."""
+"""Maps with a heading reference: world-aligned (``map_frame="world"``) and egocentric with a compass mark (``"compass"``)."""
 
 import numpy as np
 import pytest
 
 from bulletform.envs import FormationEnv
-from bulletform.occupancy import to_world_frame
+from bulletform.occupancy import add_compass, to_world_frame
 
 
 def _one_cell(i, j, n=1, size=100):
@@ -66,3 +66,50 @@ def test_world_frame_map_shows_a_neighbour_where_it_is_whatever_the_heading(head
 def test_bad_map_frame():
     with pytest.raises(ValueError, match="map_frame"):
         FormationEnv(num_robots=2, map_frame="north")
+
+
+def test_compass_mark_by_hand():
+    """Heading 0: world +x is straight ahead, so the mark is on the forward edge (rows 98-99)
+    around column 49.5; tan(6 deg) * 49.5 = 5.2 cells either side -> columns 45..54. Heading +90
+    deg: world +x is to the robot's right (body -y), so the mark is on columns 0-1, rows 45..54.
+    The rest of the ring is cleared and the inside is kept."""
+    m = np.zeros((2, 100, 100), dtype=np.uint8)
+    m[:, 0, 10] = 1  # a LIDAR return in the ring: cleared
+    m[:, 80, 50] = 1  # inside: kept
+    out = add_compass(m, np.array([0.0, np.pi / 2]))
+    assert out[:, 80, 50].tolist() == [1, 1] and out[:, 0, 10].tolist() == [0, 0]
+    inside = np.zeros((100, 100), bool)
+    inside[2:98, 2:98] = True
+    for k, (rows, cols) in enumerate([((98, 99), range(45, 55)), (range(45, 55), (0, 1))]):
+        ring = out[k] & ~inside
+        want = np.zeros((100, 100), np.uint8)
+        want[np.ix_(list(rows), list(cols))] = 1
+        assert np.array_equal(ring, want), k
+    assert np.array_equal(m[:, 80, 50], [1, 1])  # the input is not changed in place
+
+
+@pytest.mark.parametrize("heading", [0.3, 2.0, -1.2, 3.1])
+def test_compass_mark_points_to_world_east(heading):
+    """In a compass map the mark's mean bearing from the centre is world +x's body-frame bearing,
+    minus the heading, while a neighbour's returns stay egocentric."""
+    pos = np.array([[0.0, 0.0], [3.0, 0.0]])
+    env = FormationEnv(num_robots=2, lidar={"noise_std_m": 0.0}, map_frame="compass")
+    try:
+        obs, info = env.reset(options={"positions": pos, "headings": np.array([heading, 0.3])})
+    finally:
+        env.close()
+    h = info["headings"][0]
+    occ = obs["occupancy"][0].astype(bool)
+    ring = occ.copy()
+    ring[2:98, 2:98] = False
+    i, j = np.nonzero(ring)
+    assert 15 <= len(i) <= 30
+    b = np.angle(np.exp(1j * (np.arctan2(j - 49.5, i - 49.5) + h)))  # bearing minus -h
+    assert np.abs(b).max() < np.deg2rad(6.5)
+    inner = occ.copy()
+    inner[~np.pad(np.ones((96, 96), bool), 2)] = False
+    i, j = np.nonzero(inner)
+    c, s = np.cos(h), np.sin(h)
+    np.testing.assert_allclose(
+        np.array([(i - 49.5).mean(), (j - 49.5).mean()]) * 0.1, [c * 2.85, -s * 2.85], atol=0.2
+    )

@@ -17,7 +17,7 @@ from bulletform.constants import (
     START_RADIUS_M,
 )
 from bulletform.graph import gabriel_edges
-from bulletform.occupancy import MAP_SIZE, to_world_frame
+from bulletform.occupancy import MAP_FRAMES, MAP_SIZE, add_compass, to_world_frame
 from bulletform.sim.lidar import Lidar, LidarConfig
 from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, World
 from bulletform.tasks import Task
@@ -72,8 +72,8 @@ class FormationEnvBase(gym.Env):
         solver_iterations: int = SOLVER_ITERATIONS,
         map_frame: str = "body",
     ):
-        if map_frame not in ("body", "world"):
-            raise ValueError(f"map_frame must be 'body' or 'world', got {map_frame!r}")
+        if map_frame not in MAP_FRAMES:
+            raise ValueError(f"map_frame must be one of {MAP_FRAMES}, got {map_frame!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if not (dt > 0 and max_wheel_speed > 0 and start_radius > 0):
@@ -91,7 +91,8 @@ class FormationEnvBase(gym.Env):
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
         self.landmark_body = landmark_body  # "robot" (paper) or "beacon" (LIDAR-distinct drum)
-        # "body" (paper: egocentric maps) or "world" (axes turned by a compass)
+        # "body" (paper: egocentric maps), "world" (axes turned by a compass) or "compass"
+        # (egocentric, with a mark on the map's border towards world +x)
         self.map_frame = map_frame
         self.world = World(dt, physics_hz, landmark_body, solver_iterations)
         self.observation_space = spaces.Dict(
@@ -197,6 +198,8 @@ class FormationEnvBase(gym.Env):
             )
             if self.map_frame == "world":
                 maps = to_world_frame(maps, head)
+            elif self.map_frame == "compass":
+                maps = add_compass(maps, head)
         else:
             maps = self._zero_maps.copy()
         self._state = (pos, head, edges)

@@ -54,8 +54,9 @@ class FormationEnv(FormationEnvBase):
     ("robot", the paper's stationary P3-DX; or "beacon", a stationary P3-DX carrying a drum of
     radius 0.4 m at 0.40-0.80 m height that other robots' LIDARs tell apart from a robot — it
     matters only for the line and circle tasks, whose landmarks it shapes; ``urdf/README.md``),
-    ``map_frame`` ("body", the paper's egocentric maps; or "world", each map turned to world axes
-    by its robot's heading, as with a compass: ``occupancy.to_world_frame``).
+    ``map_frame`` ("body", the paper's egocentric maps; "world", each map turned to world axes
+    by its robot's heading, as with a compass: ``occupancy.to_world_frame``; or "compass", the
+    egocentric map with a mark on its border towards world +x: ``occupancy.add_compass``).
     Unknown keywords raise ``TypeError``; an unknown ``landmark_body`` or ``map_frame`` raises
     ``ValueError``.
 

@@ -7,6 +7,8 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import get_type_hints
 
+from bulletform.occupancy import MAP_FRAMES
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -60,7 +62,8 @@ class TrainConfig:
     map_frame: str = "body"
     """the maps' axes: body (the paper's egocentric maps) or world (turned by each robot's heading,
     as with a compass; ``occupancy.to_world_frame``; such a map hides the robot's own heading, and
-    the line recipe failed on it, ``reports/line-compass/``)"""
+    the line recipe failed on it, ``reports/line-compass/``) or compass (egocentric, with a mark
+    on the border towards world +x that gives the heading; ``occupancy.add_compass``)"""
     init_policy: str = ""
     """start a new run from these weights (a policy file or shipped name) instead of random ones"""
     prior_data: str = ""
@@ -101,7 +104,7 @@ class TrainConfig:
             "image_every": self.image_every >= 0,
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),
-            "map_frame": self.map_frame in ("body", "world"),
+            "map_frame": self.map_frame in MAP_FRAMES,
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
             "gnn_hops": 0 <= self.gnn_hops <= 4,
