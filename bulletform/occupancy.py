@@ -6,6 +6,8 @@ Cell ``[i, j]`` covers body-frame ``x in [(i-50)*0.1, (i-49)*0.1)`` m (forward) 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 MAP_SIZE = 100  # cells per side
@@ -75,12 +77,17 @@ COMPASS_RING_CELLS = 2  # width of the map's border ring that carries the compas
 COMPASS_ARC_RAD = np.deg2rad(6.0)  # half-width of the mark, as a bearing from the map's centre
 
 
+@functools.cache
 def _ring(size: int, width: int):
-    """Cells ``(i, j)`` of a map's outer ring ``width`` cells wide and their body-frame bearings (rad)."""
+    """Cells ``(i, j)`` of a map's outer ring ``width`` cells wide and their body-frame bearings
+    (rad); cached (read-only arrays), as every ``env.step`` with a compass asks for the same ring."""
     i, j = np.mgrid[0:size, 0:size]
     edge = np.minimum(np.minimum(i, j), np.minimum(size - 1 - i, size - 1 - j))
     ri, rj = np.nonzero(edge < width)
-    return ri, rj, np.arctan2(rj - size / 2 + 0.5, ri - size / 2 + 0.5)
+    ring = (ri, rj, np.arctan2(rj - size / 2 + 0.5, ri - size / 2 + 0.5))
+    for a in ring:
+        a.setflags(write=False)
+    return ring
 
 
 def add_compass(
