@@ -515,3 +515,23 @@ def test_map_frame_reaches_the_env_and_the_policy_metadata(tmp_path):
         assert t.env_kwargs == {"landmark_body": "robot"}
     finally:
         t.close()
+
+
+def test_keep_every_keeps_the_policy_of_those_episodes(tmp_path):
+    from bulletform.learning.dagger import kept_policy
+
+    run(tmp_path / "kept", 4, sets=["keep_every=2"])
+    run(tmp_path / "two", 2)  # a separate run stopped after episode 2
+    kept = sorted(p.name for p in (tmp_path / "kept" / "policies").iterdir())
+    assert kept == ["ep0002.pt", "ep0004.pt"]
+    ep2 = load_policy(kept_policy(tmp_path / "kept", 2))
+    assert ep2.metadata["episodes"] == 2
+    for a, b in (
+        (ep2, load_policy(tmp_path / "two" / "policy.pt")),
+        (
+            load_policy(kept_policy(tmp_path / "kept", 4)),
+            load_policy(tmp_path / "kept" / "policy.pt"),
+        ),
+    ):
+        sa, sb = a.model.state_dict(), b.model.state_dict()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa)

@@ -55,6 +55,9 @@ class TrainConfig:
     many seconds, then the policy; ``eval/hold_*`` tags); 0 = off"""
     image_every: int = 10
     """log a few occupancy maps every this many episodes"""
+    keep_every: int = 0
+    """also keep the policy of every this many episodes as ``policies/ep<e>.pt`` in the run
+    directory, so a run's middle can be evaluated later (0 = keep only the last, ``policy.pt``)"""
     lidar_noise_std_m: float = 0.03
     """LIDAR range noise during training, metres"""
     landmark_body: str = "robot"
@@ -103,6 +106,7 @@ class TrainConfig:
             "eval_other_num_robots": self.eval_other_num_robots >= 2,
             "eval_handover_s": 0.0 <= self.eval_handover_s < self.eval_duration_s,
             "image_every": self.image_every >= 0,
+            "keep_every": self.keep_every >= 0,
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),
             "map_frame": self.map_frame in MAP_FRAMES,

@@ -36,12 +36,18 @@ from bulletform.policy.model import FormationPolicy, PolicyConfig, gso_to_edge_i
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
+KEPT = "policies"  # policies/ep<e>.pt: the policy after episode e, every keep_every episodes
 INIT_POLICY = "init_policy.json"  # provenance of the warm-start weights (TrainConfig.init_policy)
 PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their record counts
 TRAIN_FORMAT = "bulletform-train"
 
 
 HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark start
+
+
+def kept_policy(run_dir: str | Path, episode: int) -> Path:
+    """Where a run keeps the policy of episode ``episode`` (``TrainConfig.keep_every``)."""
+    return Path(run_dir) / KEPT / f"ep{episode:04d}.pt"
 
 
 def _episode_seed(seed: int, episode: int) -> int:
@@ -171,6 +177,7 @@ class DaggerTrainer:
                 "eval_trials",
                 "eval_handover_s",
                 "image_every",
+                "keep_every",
             }
             if set(diff) - allowed:
                 raise ValueError(
@@ -184,6 +191,10 @@ class DaggerTrainer:
 
     def _save(self) -> None:
         count = self.data.flush()
+        if self.cfg.keep_every and self.episode % self.cfg.keep_every == 0:
+            # before the checkpoint: a run killed in between redoes this episode and rewrites it
+            (self.run_dir / KEPT).mkdir(exist_ok=True)
+            save_policy(kept_policy(self.run_dir, self.episode), self.model, self.metadata())
         atomic_torch_save(
             {
                 "format": TRAIN_FORMAT,
