@@ -22,6 +22,9 @@ def test_shipped_policy_loads_and_acts(name):
         # the environment it was trained in (e.g. the circle policy's beacon landmark)
         trained_body = member["config"].get("landmark_body", "robot")
         assert policy.env_kwargs.get("landmark_body", "robot") == trained_body
+        # and the maps it was trained on (the line policy's compass mark)
+        trained_frame = member["config"].get("map_frame", "body")
+        assert policy.env_kwargs.get("map_frame", "body") == trained_frame
     env = make_env(name, None, lidar={"azimuth_resolution_deg": 2.0}, **policy.env_kwargs)
     try:
         obs, _ = env.reset(seed=0)

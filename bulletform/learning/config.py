@@ -66,8 +66,8 @@ class TrainConfig:
     """the maps' axes: body (the paper's egocentric maps) or world (turned by each robot's heading,
     as with a compass; ``occupancy.to_world_frame``; such a map hides the robot's own heading, and
     the line recipe failed on it, ``reports/line-compass/``) or compass (egocentric, with a mark
-    on the border towards world +x that gives the heading; ``occupancy.add_compass``; the line
-    recipe on it, ``reports/line-heading/``, did not beat the paper's maps)"""
+    on the border towards world +x that gives the heading; ``occupancy.add_compass``; the shipped
+    line policy is trained on it, ``train/quick-line-heading.toml``, ``reports/line-heading-240/``)"""
     init_policy: str = ""
     """start a new run from these weights (a policy file or shipped name) instead of random ones"""
     prior_data: str = ""
