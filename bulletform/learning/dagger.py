@@ -191,10 +191,11 @@ class DaggerTrainer:
 
     def _save(self) -> None:
         count = self.data.flush()
+        meta = self.metadata()
         if self.cfg.keep_every and self.episode % self.cfg.keep_every == 0:
             # before the checkpoint: a run killed in between redoes this episode and rewrites it
             (self.run_dir / KEPT).mkdir(exist_ok=True)
-            save_policy(kept_policy(self.run_dir, self.episode), self.model, self.metadata())
+            save_policy(kept_policy(self.run_dir, self.episode), self.model, meta)
         atomic_torch_save(
             {
                 "format": TRAIN_FORMAT,
@@ -208,7 +209,7 @@ class DaggerTrainer:
             },
             self.run_dir / CHECKPOINT,
         )
-        save_policy(self.run_dir / POLICY, self.model, self.metadata())
+        save_policy(self.run_dir / POLICY, self.model, meta)
 
     def metadata(self) -> dict:
         from bulletform import __version__

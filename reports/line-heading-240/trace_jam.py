@@ -28,7 +28,7 @@ mask = info["landmark_mask"]
 steps = int(round(60.0 / env.dt))
 for k in range(steps + 1):
     t, p, h = info["time"], info["positions"], info["headings"]
-    act = policy.act(obs)
+    act = policy.act(obs) if t < handover else info["expert_action"]
     if k % 100 == 0:
         print(
             f"t={t:5.1f} E_g/d*={info['formation_error'] * 100:6.1f} %",
@@ -43,4 +43,4 @@ for k in range(steps + 1):
             )
     if k == steps:
         break
-    obs, _, _, _, info = env.step(info["expert_action"] if t >= handover else act)
+    obs, _, _, _, info = env.step(act)
