@@ -14,7 +14,6 @@ import numpy as np
 import torch
 
 from bulletform.evaluation.rollout import make_env
-from bulletform.experts import LineExpert
 from bulletform.policy.checkpoint import load_policy
 
 torch.set_num_threads(1)
@@ -22,7 +21,6 @@ policy = load_policy(sys.argv[1], fast=True)
 seed = int(sys.argv[2])
 handover = float(sys.argv[3]) if len(sys.argv) > 3 else float("inf")
 env = make_env("line", None, observe=True, **policy.env_kwargs)
-expert = LineExpert()
 obs, info = env.reset(seed=seed)
 mask = info["landmark_mask"]
 steps = int(round(60.0 / env.dt))
@@ -35,7 +33,7 @@ for k in range(steps + 1):
             " ".join(f"({x:5.2f},{y:5.2f})" for x, y in p[~mask]),
         )
     if k in (100, 200, 600, 1000) and t < handover:
-        e = expert(p, h, mask)
+        e = info["expert_action"]  # the env's expert in this state (its own gain schedule)
         for i in np.flatnonzero(~mask):
             print(
                 f"    robot {i}: heading {np.degrees(h[i]):7.1f} deg, learner {np.round(act[i], 3)},"

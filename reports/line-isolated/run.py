@@ -4,7 +4,7 @@ The paper's problem statement (section 3, "starting from any initial positions t
 least one robot within the neighborhood of each robot") excludes such starts; the paper's random
 start (a 5 m disc, DESIGN.md) does not. This script finds the first ``--count`` seeds from
 ``--first-seed`` whose line start puts some mobile robot's 10 m x 10 m egocentric map square
-around no other robot (landmarks included), and runs each controller on them (60 s).
+around no other robot (landmarks included; `occupancy.in_map`), and runs each controller on them (60 s).
 
     python reports/line-isolated/run.py --out reports/line-isolated line /tmp/old_line.pt expert
 """
@@ -20,11 +20,11 @@ from gymnasium.utils import seeding
 from bulletform.constants import MIN_START_SEPARATION_M, START_RADIUS_M
 from bulletform.envs.base import sample_start
 from bulletform.evaluation.protocol import Trial, run_trials
+from bulletform.occupancy import in_map
 from bulletform.tasks import Line
 
 LANDMARKS = Line().landmarks  # (2, 2) m, those of LineFormation-v0
 NUM_MOBILE = Line().num_mobile
-HALF_MAP = 5.0  # m, half the side of the occupancy map
 
 
 def line_start(seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -36,17 +36,10 @@ def line_start(seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def blind_robots(pos: np.ndarray, head: np.ndarray) -> list[int]:
-    """Mobile robots whose egocentric map square (|x|, |y| < 5 m, body frame) holds no other robot."""
-    out = []
-    for i in range(NUM_MOBILE):
-        d = pos - pos[i]
-        c, s = np.cos(head[i]), np.sin(head[i])
-        bx, by = c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]
-        seen = (np.abs(bx) < HALF_MAP) & (np.abs(by) < HALF_MAP)
-        seen[i] = False
-        if not seen.any():
-            out.append(i)
-    return out
+    """Mobile robots whose map square (:func:`~bulletform.occupancy.in_map`) holds no other robot."""
+    seen = in_map(pos, pos[:NUM_MOBILE], head[:NUM_MOBILE])  # (mobile, all robots)
+    seen[np.arange(NUM_MOBILE), np.arange(NUM_MOBILE)] = False
+    return [int(i) for i in np.flatnonzero(~seen.any(axis=1))]
 
 
 def facing_away(pos: np.ndarray, head: np.ndarray, i: int, within_deg: float = 60.0) -> bool:
