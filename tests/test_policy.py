@@ -26,7 +26,40 @@ def test_gnn_matches_dense_formula_on_hand_built_graph():
     # node 1's only neighbour is node 0: check one entry fully by hand
     z1 = torch.cat([x[1], x[0]])
     torch.testing.assert_close(layer(x, edge_index)[1], torch.relu(z1 @ h + b))
-    assert repr(layer) == "AggregationGNN(3, 2, k=1)"
+    assert repr(layer) == "AggregationGNN(3, 2, k=1, aggr='add')"
+
+
+def test_mean_aggregation_is_the_row_normalised_adjacency():
+    torch.manual_seed(2)
+    layer = AggregationGNN(3, 2, k=2, aggr="mean")
+    x = torch.randn(5, 3)
+    # node 4 has no neighbours: its mean is taken as zero
+    s = torch.tensor(
+        [[0, 1, 1, 1, 0], [1, 0, 0, 0, 0], [1, 0, 0, 1, 0], [1, 0, 1, 0, 0], [0, 0, 0, 0, 0]],
+        dtype=torch.float32,
+    )
+    deg = s.sum(1, keepdim=True).clamp(min=1)
+    p = s / deg
+    h, b = layer.lin.weight.T, layer.lin.bias
+    expected = torch.relu(torch.cat([x, p @ x, p @ p @ x], 1) @ h + b)
+    torch.testing.assert_close(layer(x, gso_to_edge_index(s)), expected)
+    # node 0 by hand: mean of nodes 1, 2, 3
+    m1 = (x[1] + x[2] + x[3]) / 3
+    m2 = (x[0] + (x[0] + x[3]) / 2 + (x[0] + x[2]) / 2) / 3
+    torch.testing.assert_close(
+        layer(x, gso_to_edge_index(s))[0], torch.relu(torch.cat([x[0], m1, m2]) @ h + b)
+    )
+    # a robot with twice the neighbours, all alike, gets the same input (the sum doubles it)
+    star = torch.zeros(7, 7)
+    star[0, 1:] = star[1:, 0] = 1
+    xs = torch.cat([torch.randn(1, 3), torch.ones(6, 3)])
+    small = torch.zeros(4, 4)
+    small[0, 1:] = small[1:, 0] = 1
+    torch.testing.assert_close(
+        layer(xs, gso_to_edge_index(star))[0], layer(xs[:4], gso_to_edge_index(small))[0]
+    )
+    with pytest.raises(ValueError, match="aggr"):
+        AggregationGNN(3, 2, aggr="max")
 
 
 def test_two_hops_dense():
@@ -62,10 +95,13 @@ def test_permutation_equivariance(rng):
     np.testing.assert_allclose(b, a[perm], atol=1e-5)
 
 
+@pytest.mark.parametrize("aggregation", ["add", "mean"])
 @pytest.mark.parametrize("n", [1, 2, 5, 9])
-def test_decentralized_equals_batched(n, rng):
+def test_decentralized_equals_batched(n, aggregation, rng):
+    from bulletform.policy.model import PolicyConfig
+
     torch.manual_seed(n)
-    model = FormationPolicy().eval()
+    model = FormationPolicy(PolicyConfig(aggregation=aggregation)).eval()
     occ, gso = random_team(rng, n)
     gso[0, :] = gso[:, 0] = 0  # robot 0 isolated
     np.testing.assert_allclose(
@@ -117,6 +153,23 @@ def test_checkpoint_round_trip_and_refusals(tmp_path, rng):
         load_policy(other)
     with pytest.raises(FileNotFoundError, match="shipped names"):
         load_policy(tmp_path / "missing.pt")
+    # a mean-aggregation network keeps its aggregation through a file and the fast path
+    from bulletform.policy.fast import FastPolicy
+    from bulletform.policy.model import PolicyConfig
+
+    mean = FormationPolicy(PolicyConfig(aggregation="mean")).eval()
+    save_policy(tmp_path / "mean.pt", mean, {"task": "triangulation"})
+    back = load_policy(tmp_path / "mean.pt")
+    assert back.model.config.aggregation == "mean" and back.model.gnn.aggr == "mean"
+    occ, gso = random_team(rng, 6)
+    np.testing.assert_allclose(
+        FastPolicy(mean).act(occ, gso), mean.act_batched(occ, gso), atol=1e-4
+    )
+    summed = FormationPolicy(PolicyConfig(aggregation="add")).eval()
+    summed.load_state_dict(mean.state_dict())
+    gso[0, :] = gso[:, 0] = 0
+    gso[0, 1:4] = gso[1:4, 0] = 1  # robot 0 has three neighbours: mean and sum differ there
+    assert np.abs(summed.act_batched(occ, gso)[0] - mean.act_batched(occ, gso)[0]).max() > 1e-6
 
 
 def test_fast_path_equals_eager_within_1e4(rng):

@@ -404,6 +404,31 @@ def test_gnn_hops_trains_a_k_hop_policy_that_hears_two_hops_away(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+def test_gnn_aggregation_mean_trains_a_policy_that_averages_its_neighbours(tmp_path):
+    import numpy as np
+
+    with pytest.raises(ValueError, match="gnn_aggregation"):
+        make_config({"gnn_aggregation": "max"})
+    train(
+        load_config(SMOKE, ["episodes=1", "threads=1", "gnn_aggregation=mean", "eval_every=0"]),
+        tmp_path / "mean",
+    )
+    pol = load_policy(tmp_path / "mean" / "policy.pt")
+    assert pol.model.config.aggregation == "mean"
+    # robot 0 with neighbours 1, 2 hears the same as with neighbours 1, 2, 3, 4 when 3, 4 see
+    # what 1, 2 see (the mean is unchanged; a sum would double)
+    rng = np.random.default_rng(5)
+    occ = (rng.random((5, 100, 100)) < 0.02).astype(np.uint8)
+    occ[3], occ[4] = occ[1], occ[2]
+    two = np.zeros((5, 5), dtype=np.float32)
+    two[0, 1:3] = two[1:3, 0] = 1.0
+    four = np.zeros((5, 5), dtype=np.float32)
+    four[0, 1:] = four[1:, 0] = 1.0
+    a = pol.act({"occupancy": occ, "gso": two})[0]
+    b = pol.act({"occupancy": occ, "gso": four})[0]
+    np.testing.assert_allclose(a, b, atol=1e-5)
+
+
 def test_in_training_hold_evaluation_matches_a_direct_hold_trial(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

@@ -84,6 +84,10 @@ class TrainConfig:
     the mirrored label is the expert's for the mirrored world; default False = the paper"""
     gnn_hops: int = 1
     """k of the aggregation GNN: rounds of neighbour exchange per step (1 = the paper's one-hop)"""
+    gnn_aggregation: str = "add"
+    """how a robot combines its neighbours' features: "add" = eq. 5's sum with the adjacency as
+    GSO (the paper's), "mean" = their mean (row-normalised adjacency), the same scale for any
+    number of neighbours"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -113,6 +117,7 @@ class TrainConfig:
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
             "gnn_hops": 0 <= self.gnn_hops <= 4,
+            "gnn_aggregation": self.gnn_aggregation in ("add", "mean"),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

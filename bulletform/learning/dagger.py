@@ -91,7 +91,9 @@ class DaggerTrainer:
         self.n = self.env.num_robots
         self.mobile = ~self.env.landmark_mask
         torch.manual_seed(config.seed)
-        self.model = FormationPolicy(PolicyConfig(hops=config.gnn_hops))
+        self.model = FormationPolicy(
+            PolicyConfig(hops=config.gnn_hops, aggregation=config.gnn_aggregation)
+        )
         self.optim = torch.optim.RMSprop(self.model.parameters(), lr=config.lr)
         self.episode = 0
         self.history: list[dict] = []

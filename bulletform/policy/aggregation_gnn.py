@@ -16,7 +16,10 @@ class AggregationGNN(MessagePassing):
         = \sigma\Big(\sum_{m=0}^{k} \mathbf{h}_m^\top [\mathbf{S}^m \mathbf{X}]_i\Big)
 
     with :math:`[\mathbf{S}\mathbf{X}]_{if} = \sum_j S_{ij} X_{jf}` (eq. 5) and :math:`\mathbf{S}` the
-    0/1 Gabriel adjacency (no self loops, no normalisation).
+    0/1 Gabriel adjacency (no self loops, no normalisation) — the paper's GSO, ``aggr="add"``.
+    ``aggr="mean"`` uses the row-normalised adjacency :math:`\mathbf{D}^{-1}\mathbf{S}` instead
+    (the mean of the neighbours' features; zero for a robot with none), so a robot with more
+    neighbours than any seen in training gets an input of the same scale.
 
     Args:
         in_channels (int): F, size of each robot's feature :math:`\mathbf{x}_i`.
@@ -24,6 +27,7 @@ class AggregationGNN(MessagePassing):
         k (int, optional): number of hops (default ``1``, the paper's).
         bias (bool, optional): add a learnable bias inside :math:`\sigma` (default ``True``).
         activation (nn.Module, optional): pointwise :math:`\sigma` (default ``ReLU``).
+        aggr (str, optional): ``"add"`` (default, the paper's eq. 5) or ``"mean"``.
 
     Shapes:
         - **input:** features :math:`(N, F)`, ``edge_index`` :math:`(2, |E|)` (both directions of each
@@ -38,8 +42,11 @@ class AggregationGNN(MessagePassing):
         k: int = 1,
         bias: bool = True,
         activation: nn.Module | None = None,
+        aggr: str = "add",
     ):
-        super().__init__(aggr="add")
+        if aggr not in ("add", "mean"):
+            raise ValueError(f"aggr must be 'add' or 'mean', got {aggr!r}")
+        super().__init__(aggr=aggr)
         if k < 0:
             raise ValueError(f"k must be >= 0, got {k}")
         self.in_channels, self.out_channels, self.k = in_channels, out_channels, k
@@ -60,4 +67,7 @@ class AggregationGNN(MessagePassing):
         return x_j
 
     def __repr__(self) -> str:
-        return f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, k={self.k})"
+        return (
+            f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, k={self.k}, "
+            f"aggr={self.aggr!r})"
+        )

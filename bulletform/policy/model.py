@@ -19,6 +19,9 @@ class PolicyConfig:
     features: int = 128  # F, CNN output / GNN input
     gnn_features: int = 128  # G, GNN output
     hops: int = 1  # k
+    aggregation: str = (
+        "add"  # "add" = eq. 5's sum over neighbours (the paper's), "mean" = their mean
+    )
     hidden: int = 128  # MLP width (128 → 128 → 128 → 2)
 
     def to_dict(self) -> dict:
@@ -39,7 +42,7 @@ class FormationPolicy(nn.Module):
         super().__init__()
         self.config = c = config or PolicyConfig()
         self.encoder = OccupancyEncoder(c.features)
-        self.gnn = AggregationGNN(c.features, c.gnn_features, k=c.hops)
+        self.gnn = AggregationGNN(c.features, c.gnn_features, k=c.hops, aggr=c.aggregation)
         self.head = nn.Sequential(
             nn.Linear(c.gnn_features, c.hidden),
             nn.ReLU(),
@@ -66,8 +69,8 @@ class FormationPolicy(nn.Module):
     @torch.no_grad()
     def act_decentralized(self, occupancy: np.ndarray, gso: np.ndarray) -> np.ndarray:
         """What runs on the robots (Algorithm 2): each robot encodes its own map, sends its feature to
-        its Gabriel neighbours only, sums what it receives (eq. 5), applies the shared filter bank and
-        its own MLP. ``k`` hops = ``k`` rounds of exchange."""
+        its Gabriel neighbours only, sums (or averages) what it receives (eq. 5), applies the shared
+        filter bank and its own MLP. ``k`` hops = ``k`` rounds of exchange."""
         n = len(occupancy)
         neighbours = [np.flatnonzero(np.asarray(gso[i]) > 0.5) for i in range(n)]
         x = [
@@ -81,6 +84,8 @@ class FormationPolicy(nn.Module):
                 sum((outbox[j] for j in neighbours[i]), torch.zeros_like(outbox[i]))
                 for i in range(n)
             ]
+            if self.config.aggregation == "mean":
+                current = [c / max(len(neighbours[i]), 1) for i, c in enumerate(current)]
             for i in range(n):
                 z[i].append(current[i])
         actions = []
