@@ -19,9 +19,8 @@ class PolicyConfig:
     features: int = 128  # F, CNN output / GNN input
     gnn_features: int = 128  # G, GNN output
     hops: int = 1  # k
-    aggregation: str = (
-        "add"  # "add" = eq. 5's sum over neighbours (the paper's), "mean" = their mean
-    )
+    # how neighbours combine: "add" = eq. 5's sum (the paper's), "mean" = their mean
+    aggregation: str = "add"
     hidden: int = 128  # MLP width (128 → 128 → 128 → 2)
 
     def to_dict(self) -> dict:
