@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import get_type_hints
 
 from bulletform.occupancy import MAP_FRAMES
+from bulletform.policy.aggregation_gnn import AGGREGATIONS
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,7 @@ class TrainConfig:
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
             "gnn_hops": 0 <= self.gnn_hops <= 4,
-            "gnn_aggregation": self.gnn_aggregation in ("add", "mean"),
+            "gnn_aggregation": self.gnn_aggregation in AGGREGATIONS,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:

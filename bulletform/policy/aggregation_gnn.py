@@ -6,6 +6,8 @@ import torch
 from torch import Tensor, nn
 from torch_geometric.nn import MessagePassing
 
+AGGREGATIONS = ("add", "mean")  # eq. 5's sum over the neighbours (the paper's), or their mean
+
 
 class AggregationGNN(MessagePassing):
     r"""Aggregation graph convolution (Gama et al., 2018; Jiang et al., formation-GNN paper, sec. 3.2).
@@ -44,8 +46,8 @@ class AggregationGNN(MessagePassing):
         activation: nn.Module | None = None,
         aggr: str = "add",
     ):
-        if aggr not in ("add", "mean"):
-            raise ValueError(f"aggr must be 'add' or 'mean', got {aggr!r}")
+        if aggr not in AGGREGATIONS:
+            raise ValueError(f"aggr must be one of {AGGREGATIONS}, got {aggr!r}")
         super().__init__(aggr=aggr)
         if k < 0:
             raise ValueError(f"k must be >= 0, got {k}")
