@@ -4,7 +4,9 @@ Each record holds the team's N occupancy maps bit-packed (N * 1250 bytes for 100
 bit-packed and the expert actions as float32. Records are appended to flat files; only a
 record count in the training checkpoint makes them part of the data set, so a run killed
 mid-episode loses at most that episode and ``truncate()`` on resume drops the partial tail.
-RAM use does not grow with the data set (reads go through ``np.memmap``).
+RAM use does not grow with the data set: ``get`` reads the records it needs with ``os.pread``,
+so they pass through the page cache (which the kernel reclaims) and never join the process's
+resident set, as the pages of an ``np.memmap`` would (``make bench``'s ``dataset`` section).
 """
 
 from __future__ import annotations
@@ -52,7 +54,8 @@ class TeamDataset:
             else {k: open(self.root / f"{k}.bin", "ab") for k in ("maps", "gso", "actions")}
         )
         self.count = os.path.getsize(self.root / "maps.bin") // self.map_bytes
-        self._mm = None
+        self._readers = None
+        self._dirty = False
 
     def append(self, maps: np.ndarray, gso: np.ndarray, actions: np.ndarray) -> None:
         if self.readonly:
@@ -61,7 +64,7 @@ class TeamDataset:
         self._files["gso"].write(np.packbits(gso > 0.5).tobytes())
         self._files["actions"].write(np.asarray(actions, dtype=np.float32).tobytes())
         self.count += 1
-        self._mm = None
+        self._dirty = True
 
     def flush(self) -> int:
         """Make every appended record durable; returns the record count."""
@@ -86,26 +89,34 @@ class TeamDataset:
             os.truncate(self.root / f"{k}.bin", count * size)
             self._files[k] = open(self.root / f"{k}.bin", "ab")
         self.count = count
-        self._mm = None
 
-    def _memmaps(self):
-        if self._mm is None:
-            self.flush()
-            c = self.count
-            self._mm = (
-                np.memmap(self.root / "maps.bin", np.uint8, "r", shape=(c, self.map_bytes)),
-                np.memmap(self.root / "gso.bin", np.uint8, "r", shape=(c, self.gso_bytes)),
-                np.memmap(self.root / "actions.bin", np.float32, "r", shape=(c, self.n, 2)),
-            )
-        return self._mm
+    def _read(self, name: str, size: int, idx: np.ndarray) -> np.ndarray:
+        """Bytes ``(len(idx), size)`` of records ``idx`` of ``<name>.bin``, one ``pread`` each."""
+        if self._readers is None:
+            self._readers = {
+                k: os.open(self.root / f"{k}.bin", os.O_RDONLY) for k in ("maps", "gso", "actions")
+            }
+        fd = self._readers[name]
+        out = np.empty((len(idx), size), np.uint8)
+        for row, i in enumerate(idx):
+            out[row] = np.frombuffer(os.pread(fd, size, int(i) * size), np.uint8)
+        return out
 
     def get(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Records ``idx`` → maps ``uint8 (B, N, 100, 100)``, gso ``(B, N, N)``, actions ``(B, N, 2)``."""
-        maps, gso, act = self._memmaps()
-        idx = np.asarray(idx)
-        m = np.unpackbits(maps[idx], axis=1).reshape(len(idx), self.n, MAP_SIZE, MAP_SIZE)
-        s = np.unpackbits(gso[idx], axis=1)[:, : self.n * self.n].reshape(len(idx), self.n, self.n)
-        return m, s.astype(np.float32), np.array(act[idx])
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        if len(idx) and (idx.min() < 0 or idx.max() >= self.count):
+            raise IndexError(f"{self.root}: record indices must lie in [0, {self.count})")
+        if self._dirty:  # appended records still in Python's write buffers
+            for f in self._files.values():
+                f.flush()
+            self._dirty = False
+        maps = self._read("maps", self.map_bytes, idx)
+        gso = self._read("gso", self.gso_bytes, idx)
+        act = self._read("actions", self.act_floats * 4, idx).view(np.float32)
+        m = np.unpackbits(maps, axis=1).reshape(len(idx), self.n, MAP_SIZE, MAP_SIZE)
+        s = np.unpackbits(gso, axis=1)[:, : self.n * self.n].reshape(len(idx), self.n, self.n)
+        return m, s.astype(np.float32), act.reshape(len(idx), self.n, 2)
 
     def size_bytes(self) -> int:
         return self.count * (self.map_bytes + self.gso_bytes + self.act_floats * 4)
@@ -113,7 +124,9 @@ class TeamDataset:
     def close(self) -> None:
         for f in self._files.values():
             f.close()
-        self._mm = None
+        for fd in (self._readers or {}).values():
+            os.close(fd)
+        self._readers = None
 
 
 def describe_priors(priors: list[tuple[TeamDataset, int]]) -> list[dict]:
