@@ -2,8 +2,9 @@
 
 Writes ``bench/results.json`` and prints a table: LIDAR maps/s vs the bare full-scan
 ``rayTestBatch`` cost, Gabriel-graph time vs N (with brute force where feasible), policy
-inference per robot-step (eager vs fast), closed-loop simulated seconds per wall second.
-Each figure is the median of several repetitions.
+inference per robot-step (eager vs fast), closed-loop simulated seconds per wall second, and
+the resident memory of a process whose DAgger data set grows to the paper config's largest.
+Each timing is the median of several repetitions.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ import argparse
 import json
 import os
 import platform
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -291,6 +294,15 @@ def bench_closed_loop(steps: int, repeats: int) -> dict:
     return out
 
 
+def bench_dataset(records: int, batches: int) -> dict:
+    """Memory while a data set grows to ``records`` snapshots, measured in a fresh process
+    (``bulletform.learning.dataset_memory``) so nothing else this benchmark loaded counts."""
+    cmd = [sys.executable, "-m", "bulletform.learning.dataset_memory"]
+    cmd += ["--records", str(records), "--batches", str(batches)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
 def _span(closed_loop: dict, key: str, n: str) -> str:
     """``lo–hi`` of a closed-loop figure's runs."""
     runs = closed_loop["runs"][f"{key}/{n}"]
@@ -304,6 +316,16 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=200, help="closed-loop steps per N")
     ap.add_argument(
         "--loop-repeats", type=int, default=3, help="closed-loop runs per N and controller (median)"
+    )
+    ap.add_argument(
+        "--dataset-records",
+        type=int,
+        default=800_000,
+        help="snapshots the memory benchmark's data set grows to (default: the most "
+        "train/paper.toml can collect, 200 episodes x 200 s / 0.05 s; about 4.8 GB in a temporary folder)",
+    )
+    ap.add_argument(
+        "--dataset-batches", type=int, default=20_000, help="mini-batches read per growth stage"
     )
     args = ap.parse_args(argv)
     import pybullet
@@ -326,6 +348,7 @@ def main(argv=None) -> int:
         ("gabriel", lambda: bench_gabriel(args.reps)),
         ("policy", lambda: bench_policy(args.reps)),
         ("closed_loop", lambda: bench_closed_loop(args.steps, args.loop_repeats)),
+        ("dataset", lambda: bench_dataset(args.dataset_records, args.dataset_batches)),
     ):
         t = time.time()
         res[name] = fn()
@@ -333,6 +356,7 @@ def main(argv=None) -> int:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(res, indent=2))
     L, G, P, C = res["lidar"], res["gabriel"], res["policy"], res["closed_loop"]
+    D = res["dataset"]
     rows = [
         (
             "LIDAR maps/s (N=9)",
@@ -406,6 +430,20 @@ def main(argv=None) -> int:
             )
             for n in ("5", "9", "20")
         ],
+        *[
+            (
+                f"data set {r['records']:,} snapshots",
+                f"peak RSS {r['peak_rss_mb']:.0f} MB",
+                f"anon {r['anon_mb']:.0f} MB, file-backed {r['file_mb']:.0f} MB"
+                + (f"; {r['disk_mb']:.0f} MB on disk" if "disk_mb" in r else ""),
+            )
+            for r in D["stages"]
+        ],
+        (
+            "  same reads by np.memmap",
+            f"+{D['memmap_same_reads_file_mb']:.0f} MB",
+            "file-backed resident memory they leave",
+        ),
     ]
     w = max(len(r[0]) for r in rows)
     for a, b, c in rows:

@@ -11,7 +11,11 @@ from bulletform import bench
 def test_bench_writes_the_issue_keys(tmp_path, capsys):
     out = tmp_path / "results.json"
     assert (
-        bench.main(["--out", str(out), "--reps", "1", "--steps", "2", "--loop-repeats", "2"]) == 0
+        bench.main(
+            ["--out", str(out), "--reps", "1", "--steps", "2", "--loop-repeats", "2"]
+            + ["--dataset-records", "40", "--dataset-batches", "3"]
+        )
+        == 0
     )
     res = json.loads(out.read_text())
     lidar = res["lidar"]
@@ -65,4 +69,9 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
             np.median(physics)
         )
     assert res["machine"]["cores"] >= 1 and res["machine"]["torch"] and res["machine"]["cpu_isa"]
-    assert "closed loop N=9" in capsys.readouterr().out
+    data = res["dataset"]  # grown in 4 stages to 40 snapshots, read after each
+    assert [r["records"] for r in data["stages"]] == [0, 10, 20, 30, 40]
+    assert all(r["peak_rss_mb"] >= r["rss_mb"] > 0 for r in data["stages"])
+    assert data["stages"][-1]["disk_mb"] == 40 * (5 * 1250 + 4 + 40) / 2**20
+    printed = capsys.readouterr().out
+    assert "closed loop N=9" in printed and "data set 40 snapshots" in printed

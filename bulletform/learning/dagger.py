@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import resource
 import signal
 import time
 from collections import deque
@@ -400,6 +401,7 @@ class DaggerTrainer:
                     update_s=update_s,
                     dataset_size=self.data.count,
                     prior_records=self.D.prior_count,
+                    peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                 )
                 w = self.writer
                 w.add_scalar("losses/mse", loss, e)
@@ -408,6 +410,7 @@ class DaggerTrainer:
                 w.add_scalar("charts/episode_length_s", stats["length_s"], e)
                 w.add_scalar("charts/dataset_size", self.data.count, e)
                 w.add_scalar("charts/dataset_mb", self.data.size_bytes() / 2**20, e)
+                w.add_scalar("charts/peak_rss_mb", row["peak_rss_mb"], e)
                 w.add_scalar("charts/samples_per_s", stats["samples"] / max(collect_s, 1e-9), e)
                 w.add_scalar(
                     "charts/updates_per_s", cfg.updates_per_episode / max(update_s, 1e-9), e
