@@ -121,6 +121,17 @@ def in_map(points_xy: np.ndarray, positions: np.ndarray, headings: np.ndarray) -
     return cell_indices(body.reshape(-1, 2))[2].reshape(n, m)
 
 
+def blind_robots(positions: np.ndarray, headings: np.ndarray, landmark_mask) -> np.ndarray:
+    """``int (K,)``: the mobile robots (rows where not ``landmark_mask``) whose map square holds
+    no other robot, mobile or landmark (:func:`in_map`): their maps are empty but for noise."""
+    lm = np.asarray(landmark_mask, dtype=bool)
+    pos = np.asarray(positions, dtype=float)
+    mobile = np.flatnonzero(~lm)
+    seen = in_map(pos, pos[mobile], np.asarray(headings)[mobile])  # (mobile, every robot)
+    seen[np.arange(len(mobile)), mobile] = False
+    return mobile[~seen.any(axis=1)]
+
+
 def landmarks_in_view(positions: np.ndarray, headings: np.ndarray, landmark_mask) -> np.ndarray:
     """``bool (L,)``: each landmark (rows of ``positions`` where ``landmark_mask``) lies in the map
     square of at least one mobile robot (:func:`in_map`)."""

@@ -255,6 +255,25 @@ def test_in_map_by_hand():
     )
 
 
+def test_blind_robots_by_hand():
+    from bulletform.occupancy import blind_robots
+
+    # robot 0 at the origin sees robot 1 at (4.9, 4.9) and, heading 0, robot 1 sees it; robot 2
+    # at (0, -5.5) heading 0 has robot 0 at body (0, 5.5) and robot 1 at (4.9, 10.4), outside
+    # its square, and is outside theirs; turned 45 deg it has robot 0 at body (3.89, 3.89).
+    # Robot 1 turned 45 deg has robot 0 at body (-6.93, 0): blind, though robot 0 sees it.
+    pos = np.array([[0.0, 0.0], [4.9, 4.9], [0.0, -5.5]])
+    q = np.pi / 4
+    for head, blind in (((0, 0, 0), [2]), ((0, 0, q), []), ((0, q, q), [1]), ((0, q, 0), [1, 2])):
+        got = blind_robots(pos, np.array(head, dtype=float), np.zeros(3, bool))
+        np.testing.assert_array_equal(got, blind)
+    # a landmark in view counts as another robot; a landmark is never reported however alone
+    lm = np.array([False, False, True])
+    for landmark, blind in (([3.0, 0.0], [1]), ([-30.0, 0.0], [0, 1])):
+        pos = np.array([[0.0, 0.0], [20.0, 0.0], landmark])
+        np.testing.assert_array_equal(blind_robots(pos, np.zeros(3), lm), blind)
+
+
 def inside_outer_shape(boxes, points, tol=-1e-9):
     """``bool (M,)``: world ``points (M, 3)`` inside some robot's outer link shape (by hand;
     ``tol < 0``: strictly inside, so a point on a surface is outside)."""

@@ -356,6 +356,57 @@ def test_hidden_start_share_redraws_starts_until_a_landmark_is_out_of_every_map(
         env.close()
 
 
+def _blind_by_hand(info) -> bool:
+    """Some mobile robot has every other robot outside its 10 m x 10 m egocentric square."""
+    pos, head, lm = info["positions"], info["headings"], info["landmark_mask"]
+    for i in np.flatnonzero(~lm):
+        c, s = np.cos(head[i]), np.sin(head[i])
+        d = pos - pos[i]
+        body = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
+        inside = np.all((body >= -5.0) & (body < 5.0), axis=1)
+        inside[i] = False
+        if not inside.any():
+            return True
+    return False
+
+
+def test_blind_start_share_redraws_starts_until_some_robot_sees_no_other(tmp_path):
+    from bulletform.evaluation.rollout import make_env
+    from bulletform.learning.dagger import _episode_seed
+
+    sets = ["threads=1", "task=line", "seed=3", "eval_trials=0"]
+    every = DaggerTrainer(load_config(SMOKE, sets + ["blind_start_share=1"]), tmp_path / "all")
+    both = DaggerTrainer(
+        load_config(SMOKE, sets + ["hidden_start_share=0.5", "blind_start_share=0.5"]),
+        tmp_path / "both",
+    )
+    env = make_env("line", observe=False)
+    try:
+        plain = [env.reset(seed=_episode_seed(3, e))[1] for e in range(1, 9)]
+        assert sum(_blind_by_hand(p) for p in plain) < 4  # about 4 % of the paper's starts
+        kinds = set()
+        for e in range(1, 9):
+            _, a = every.start(e)
+            same = (a["positions"] == plain[e - 1]["positions"]).all()
+            assert _blind_by_hand(a) and (not same or _blind_by_hand(plain[e - 1]))
+            assert (every.start(e)[1]["positions"] == a["positions"]).all()  # resume
+            _, b = both.start(e)  # one coin: a hidden-landmark start or a blind one
+            hidden, blind = _hidden_by_hand(b), _blind_by_hand(b)
+            assert hidden or blind
+            kinds.add((hidden, blind))
+        assert len(kinds) > 1
+    finally:
+        for t in (every, both):
+            t.close()
+        env.close()
+
+
+@pytest.mark.parametrize("bad", ["blind_start_share=-0.1", "blind_start_share=0.6"])
+def test_blind_start_share_out_of_range_is_refused(bad):
+    with pytest.raises(ValueError, match="blind_start_share"):
+        load_config(SMOKE, ["task=line", "hidden_start_share=0.5", bad])
+
+
 @pytest.mark.parametrize("bad", ["hidden_start_share=1.5", "hidden_start_share=-0.1"])
 def test_hidden_start_share_out_of_range_is_refused(bad):
     with pytest.raises(ValueError, match="hidden_start_share"):

@@ -79,6 +79,10 @@ class TrainConfig:
     hidden_start_share: float = 0.0
     """share of episodes (line, circle) whose random start is redrawn until some landmark lies in
     no mobile robot's map at t = 0 (about 36 % of the line's random starts are so); 0 = the paper"""
+    blind_start_share: float = 0.0
+    """share of episodes whose random start is redrawn until some mobile robot's map holds no
+    other robot and no landmark at t = 0 (``occupancy.blind_robots``; about 4 % of the line's
+    random starts); 0 = the paper. Its coin is the hidden-start one: hidden + blind <= 1"""
     mirror_augment: bool = False
     """mirror each mini-batch team with probability 1/2 (maps' columns reversed, left and right
     wheel speeds swapped): the sensing, tasks and expert are mirror-symmetric (``test_env``), so
@@ -117,6 +121,8 @@ class TrainConfig:
             "map_frame": self.map_frame in MAP_FRAMES,
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
+            "blind_start_share": 0.0 <= self.blind_start_share
+            and self.hidden_start_share + self.blind_start_share <= 1.0,
             "gnn_hops": 0 <= self.gnn_hops <= 4,
             "gnn_aggregation": self.gnn_aggregation in AGGREGATIONS,
         }

@@ -24,7 +24,7 @@ from bulletform.evaluation.protocol import policy_fingerprint
 from bulletform.evaluation.rollout import make_env, run_trial
 from bulletform.learning.config import TrainConfig
 from bulletform.learning.dataset import AggregateDataset, TeamDataset, describe_priors
-from bulletform.occupancy import landmarks_in_view
+from bulletform.occupancy import blind_robots, landmarks_in_view
 from bulletform.policy.checkpoint import (
     Policy,
     atomic_torch_save,
@@ -43,7 +43,7 @@ PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their rec
 TRAIN_FORMAT = "bulletform-train"
 
 
-HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark start
+HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark or blind start
 
 
 def kept_policy(run_dir: str | Path, episode: int) -> Path:
@@ -250,26 +250,32 @@ class DaggerTrainer:
         """Some landmark lies in no mobile robot's map square now (its expert label is unobservable)."""
         return not all(landmarks_in_view(info["positions"], info["headings"], ~self.mobile))
 
+    def _some_robot_blind(self, info: dict) -> bool:
+        """Some mobile robot's map square holds no other robot now (its map shows nothing)."""
+        return len(blind_robots(info["positions"], info["headings"], ~self.mobile)) > 0
+
     def start(self, episode: int) -> tuple[dict, dict]:
         """Reset the environment for ``episode``: the random start of its seed, or, for a share
-        ``hidden_start_share`` of the episodes (a coin of its own per episode, so resume sees the
-        same starts), the first start in a fixed sequence of seeds derived from the episode's that
-        hides some landmark from every mobile robot's map."""
+        ``hidden_start_share`` (``blind_start_share``) of the episodes (one coin of its own per
+        episode, so resume sees the same starts), the first start in a fixed sequence of seeds
+        derived from the episode's that hides some landmark from every mobile robot's map (that
+        leaves some mobile robot's map without any other robot)."""
         cfg = self.cfg
         seed = _episode_seed(cfg.seed, episode)
         obs, info = self.env.reset(seed=seed)
-        if cfg.hidden_start_share <= 0 or not (
-            np.random.default_rng([cfg.seed, episode, 1]).random() < cfg.hidden_start_share
-        ):
+        coin = np.random.default_rng([cfg.seed, episode, 1]).random()
+        if coin < cfg.hidden_start_share:
+            wanted, what = self._landmark_hidden, "a hidden landmark"
+        elif coin < cfg.hidden_start_share + cfg.blind_start_share:
+            wanted, what = self._some_robot_blind, "a blind robot"
+        else:
             return obs, info
         for k in range(HIDDEN_START_TRIES):
             if k:
                 obs, info = self.env.reset(seed=(seed + k * 7_919_111) % (2**31))
-            if self._landmark_hidden(info):
+            if wanted(info):
                 return obs, info
-        raise RuntimeError(
-            f"hidden_start_share: no start with a hidden landmark in {HIDDEN_START_TRIES} draws"
-        )
+        raise RuntimeError(f"no start with {what} in {HIDDEN_START_TRIES} draws")
 
     def collect(self, episode: int, rng: np.random.Generator) -> dict:
         cfg = self.cfg

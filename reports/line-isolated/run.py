@@ -20,7 +20,7 @@ from gymnasium.utils import seeding
 from bulletform.constants import MIN_START_SEPARATION_M, START_RADIUS_M
 from bulletform.envs.base import sample_start
 from bulletform.evaluation.protocol import Trial, run_trials
-from bulletform.occupancy import in_map
+from bulletform.occupancy import blind_robots as occupancy_blind_robots
 from bulletform.tasks import Line
 
 LANDMARKS = Line().landmarks  # (2, 2) m, those of LineFormation-v0
@@ -37,9 +37,7 @@ def line_start(seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 def blind_robots(pos: np.ndarray, head: np.ndarray) -> list[int]:
     """Mobile robots whose map square (:func:`~bulletform.occupancy.in_map`) holds no other robot."""
-    seen = in_map(pos, pos[:NUM_MOBILE], head[:NUM_MOBILE])  # (mobile, all robots)
-    seen[np.arange(NUM_MOBILE), np.arange(NUM_MOBILE)] = False
-    return [int(i) for i in np.flatnonzero(~seen.any(axis=1))]
+    return [int(i) for i in occupancy_blind_robots(pos, head, np.arange(len(pos)) >= NUM_MOBILE)]
 
 
 def facing_away(pos: np.ndarray, head: np.ndarray, i: int, within_deg: float = 60.0) -> bool:
