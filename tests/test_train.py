@@ -121,6 +121,9 @@ def test_warm_start_copies_the_init_policy_and_records_it(tmp_path):
         assert torch.equal(pol.model.state_dict()[k], v), k
     assert pol.metadata["init_policy"] == {"source": str(tmp_path / "init.pt"), "sha256": sha}
     assert pol.env_kwargs == {"landmark_body": "beacon"}
+    from bulletform.learning.ship import run_summary
+
+    assert run_summary(tmp_path / "r")["init_policy"]["sha256"] == sha  # what shipping records
     with pytest.raises(FileNotFoundError, match="nowhere.pt"):
         DaggerTrainer(load_config(SMOKE, ["init_policy=nowhere.pt"]), tmp_path / "r2")
     assert not (tmp_path / "r2").exists()  # nothing written for a bad init

@@ -29,7 +29,8 @@ from bulletform.policy.checkpoint import (
 
 
 def run_summary(run: Path) -> dict:
-    """The training summary of a run directory (config, episodes, times, loss, evaluations)."""
+    """The training summary of a run directory (config, episodes, times, loss, evaluations, and
+    for a warm start the weights it started from: ``init_policy.json``, source and SHA-256)."""
     ckpt = torch.load(run / "checkpoint.pt", map_location="cpu", weights_only=True)
     history = json.loads(ckpt["history"])
     summary = (
@@ -47,6 +48,11 @@ def run_summary(run: Path) -> dict:
         "update_s": sum(h["update_s"] for h in history),
         "sessions": summary.get("sessions", []),
         "total_wall_s": summary.get("total_wall_s"),
+        "init_policy": (
+            json.loads((run / "init_policy.json").read_text())
+            if (run / "init_policy.json").is_file()
+            else None
+        ),
         "evaluations": [{"episode": h["episode"], **h["eval"]} for h in history if h.get("eval")],
         "history": [
             {
