@@ -5,8 +5,8 @@ Grows a :class:`~bulletform.learning.dataset.TeamDataset` of 5-robot snapshots i
 ``train/paper.toml`` can collect), and after each stage draws ``--batches`` mini-batches of 4
 snapshots (16 robot samples, as training does) uniformly from all of it. It prints, as JSON, the
 process's peak and current resident memory (anonymous and file-backed, ``/proc/self/status``)
-after each stage, then the file-backed memory the same reads leave through an ``np.memmap``
-(how the data set read until the twenty-fifth session). Run in its own process by ``make bench``.
+after each stage, then the file-backed memory that as many mini-batch reads of the final data
+set's maps leave through an ``np.memmap`` (how the data set read until the twenty-fifth session). Run in its own process by ``make bench``.
 """
 
 from __future__ import annotations
