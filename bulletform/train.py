@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import resource
 import sys
 import time
 from pathlib import Path
@@ -69,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     warning = precision_warning(cfg, cpu_has_bf16())
     if warning:
         print(warning, file=sys.stderr)
-    from bulletform.learning.dagger import CHECKPOINT, DaggerTrainer
+    from bulletform.learning.dagger import CHECKPOINT, DaggerTrainer, peak_rss_mb
 
     resume = args.resume or (args.resume_if_exists and (Path(args.run_dir) / CHECKPOINT).exists())
     try:
@@ -82,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         summary = trainer.train()
     finally:
         trainer.close()
-    summary["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    summary["peak_rss_mb"] = peak_rss_mb()
     summary["wall_s"] = time.time() - t0
     summary_path = Path(args.run_dir) / "train_summary.json"
     previous = json.loads(summary_path.read_text()) if summary_path.exists() else {"sessions": []}

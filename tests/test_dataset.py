@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bulletform.learning.dataset import TeamDataset
+from bulletform.learning.dataset_memory import memory_mb
 
 
 def _records(rng, count, n):
@@ -43,13 +44,6 @@ def test_records_read_back_as_written_in_any_order_and_after_more_appends(tmp_pa
     again.close()
 
 
-def _rss_file_kb() -> int:
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("RssFile:"):
-            return int(line.split()[1])
-    raise KeyError("RssFile")
-
-
 @pytest.mark.skipif(not Path("/proc/self/status").is_file(), reason="needs Linux /proc")
 def test_reading_every_record_does_not_map_the_data_set_into_memory(tmp_path):
     """48 MB of records read twice over: a memory map would leave them all in the resident set."""
@@ -60,10 +54,10 @@ def test_reading_every_record_does_not_map_the_data_set_into_memory(tmp_path):
         d.append(maps, np.ones((n, n)), np.zeros((n, 2)))
     d.flush()
     assert d.size_bytes() > 45e6
-    before = _rss_file_kb()
+    before = memory_mb()["file_mb"]
     for _ in range(2):
         for start in range(0, count, 4):
             d.get(np.arange(start, start + 4))
-    grown_mb = (_rss_file_kb() - before) / 1024
+    grown_mb = memory_mb()["file_mb"] - before
     d.close()
     assert grown_mb < 8, f"file-backed resident memory grew by {grown_mb:.1f} MB"

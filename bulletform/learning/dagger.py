@@ -46,6 +46,11 @@ TRAIN_FORMAT = "bulletform-train"
 HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark or blind start
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident memory so far, MB (``ru_maxrss``, KiB on Linux)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def kept_policy(run_dir: str | Path, episode: int) -> Path:
     """Where a run keeps the policy of episode ``episode`` (``TrainConfig.keep_every``)."""
     return Path(run_dir) / KEPT / f"ep{episode:04d}.pt"
@@ -407,7 +412,7 @@ class DaggerTrainer:
                     update_s=update_s,
                     dataset_size=self.data.count,
                     prior_records=self.D.prior_count,
-                    peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                    peak_rss_mb=peak_rss_mb(),
                 )
                 w = self.writer
                 w.add_scalar("losses/mse", loss, e)
