@@ -93,6 +93,21 @@ class TrainConfig:
     """how a robot combines its neighbours' features: "add" = eq. 5's sum with the adjacency as
     GSO (the paper's), "mean" = their mean (row-normalised adjacency), the same scale for any
     number of neighbours"""
+    fast_learner: bool = True
+    """training steps run the CNN's first three blocks only where the maps are not empty
+    (``policy/sparse_blocks.py``: the same loss and gradients up to rounding, several times
+    faster); false = the plain PyTorch forward and backward. bf16 runs always use the plain path"""
+    episodes_per_round: int = 1
+    """R, DAgger episodes collected with the same weights before their updates run, in episode
+    order (1 = the paper's Algorithm 1: updates after every episode); a round's episodes are what
+    ``workers`` run in parallel. Checkpoints are written after every round"""
+    workers: int = 0
+    """K, Ray workers that collect a round's episodes in parallel, each with its own pybullet
+    world (needs ``pip install 'bulletform[ray]'``); 0 = collect in this process. The data set
+    and weights do not depend on K"""
+    ray_address: str = ""
+    """an existing Ray cluster to run the workers on (e.g. ``auto`` on a cluster node, or
+    ``ray://head:10001``); empty = start a local Ray with ``workers`` CPUs"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -125,6 +140,9 @@ class TrainConfig:
             and self.hidden_start_share + self.blind_start_share <= 1.0,
             "gnn_hops": 0 <= self.gnn_hops <= 4,
             "gnn_aggregation": self.gnn_aggregation in AGGREGATIONS,
+            "episodes_per_round": self.episodes_per_round >= 1,
+            "workers": self.workers >= 0,
+            "ray_address": not self.ray_address or self.workers > 0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
