@@ -13,7 +13,7 @@ import numpy as np
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
-from bulletform.evaluation.rollout import make_env
+from bulletform.envs.factory import make_env
 from bulletform.occupancy import MAP_SIZE
 
 
