@@ -62,9 +62,11 @@ def test_fp32_learner_acts_as_the_eager_network(tmp_path):
             p.data.normal_(0.0, 0.05)
         obs, _ = t.start(1)
         fast = FastPolicy(t.model)
-        eager = t._learner_actions(obs)
+        eager = t.collector._learner_actions(t.model, obs, None)
         assert np.abs(eager).max() > 0.05
-        np.testing.assert_allclose(t._learner_actions(obs, fast), eager, atol=1e-4)
+        np.testing.assert_allclose(
+            t.collector._learner_actions(t.model, obs, fast), eager, atol=1e-4
+        )
     finally:
         t.close()
 

@@ -12,7 +12,6 @@ import math
 import resource
 import signal
 import time
-from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +20,15 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from bulletform.evaluation.protocol import policy_fingerprint
-from bulletform.evaluation.rollout import make_env, run_trial
+from bulletform.evaluation.rollout import run_trial
+from bulletform.learning.collect import (
+    HIDDEN_START_TRIES,  # noqa: F401  (re-exported)
+    Collector,
+    collect_episode,
+    episode_seed,
+)
 from bulletform.learning.config import TrainConfig
 from bulletform.learning.dataset import AggregateDataset, TeamDataset, describe_priors
-from bulletform.occupancy import blind_robots, landmarks_in_view
 from bulletform.policy.checkpoint import (
     Policy,
     atomic_torch_save,
@@ -32,8 +36,8 @@ from bulletform.policy.checkpoint import (
     resolve,
     save_policy,
 )
-from bulletform.policy.fast import FastPolicy
 from bulletform.policy.model import FormationPolicy, PolicyConfig, gso_to_edge_index
+from bulletform.policy.sparse_blocks import SparseTrainingForward
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
@@ -41,9 +45,6 @@ KEPT = "policies"  # policies/ep<e>.pt: the policy after episode e, every keep_e
 INIT_POLICY = "init_policy.json"  # provenance of the warm-start weights (TrainConfig.init_policy)
 PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their record counts
 TRAIN_FORMAT = "bulletform-train"
-
-
-HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark or blind start
 
 
 def peak_rss_mb() -> float:
@@ -56,8 +57,7 @@ def kept_policy(run_dir: str | Path, episode: int) -> Path:
     return Path(run_dir) / KEPT / f"ep{episode:04d}.pt"
 
 
-def _episode_seed(seed: int, episode: int) -> int:
-    return (seed * 1_000_003 + episode) % (2**31)
+_episode_seed = episode_seed  # older name
 
 
 def mirrored(maps: np.ndarray, act: np.ndarray, flip: np.ndarray):
@@ -85,22 +85,23 @@ class DaggerTrainer:
         self.cfg = config
         self.run_dir = Path(run_dir)
         torch.set_num_threads(config.threads)
-        self.env_kwargs = {"landmark_body": config.landmark_body}
-        if config.map_frame != "body":  # written only when set, so earlier policies' kwargs agree
-            self.env_kwargs["map_frame"] = config.map_frame
-        self.env = make_env(
-            config.task,
-            config.num_robots if config.task == "triangulation" else None,
-            lidar={"noise_std_m": config.lidar_noise_std_m},
-            **self.env_kwargs,
-        )
-        self.n = self.env.num_robots
-        self.mobile = ~self.env.landmark_mask
+        self.collector = Collector(config)  # the in-process pybullet world (workers = 0)
+        self.env_kwargs = self.collector.env_kwargs
+        self.env = self.collector.env
+        self.n = self.collector.n
+        self.mobile = self.collector.mobile
+        self.workers = None  # RayCollectors, started on the first round that needs them
         torch.manual_seed(config.seed)
         self.model = FormationPolicy(
             PolicyConfig(hops=config.gnn_hops, aggregation=config.gnn_aggregation)
         )
         self.optim = torch.optim.RMSprop(self.model.parameters(), lr=config.lr)
+        # the learner's forward in training steps: same parameters, same arithmetic up to rounding
+        self.train_forward = (
+            SparseTrainingForward(self.model)
+            if config.fast_learner and not config.bf16
+            else self.model
+        )
         self.episode = 0
         self.history: list[dict] = []
         ckpt_path = self.run_dir / CHECKPOINT
@@ -186,6 +187,9 @@ class DaggerTrainer:
                 "eval_handover_s",
                 "image_every",
                 "keep_every",
+                "fast_learner",  # the same updates up to rounding
+                "workers",  # the same data for any number of workers
+                "ray_address",
             }
             if set(diff) - allowed:
                 raise ValueError(
@@ -197,13 +201,16 @@ class DaggerTrainer:
         self.history = json.loads(data["history"])
         self._resume_count = int(data["dataset_count"])
 
+    def _keep(self) -> None:
+        """``policies/ep<e>.pt`` after episode ``e`` if ``keep_every`` asks for it: before the
+        round's checkpoint, so a run killed in between redoes the round and rewrites it."""
+        if self.cfg.keep_every and self.episode % self.cfg.keep_every == 0:
+            (self.run_dir / KEPT).mkdir(exist_ok=True)
+            save_policy(kept_policy(self.run_dir, self.episode), self.model, self.metadata())
+
     def _save(self) -> None:
         count = self.data.flush()
         meta = self.metadata()
-        if self.cfg.keep_every and self.episode % self.cfg.keep_every == 0:
-            # before the checkpoint: a run killed in between redoes this episode and rewrites it
-            (self.run_dir / KEPT).mkdir(exist_ok=True)
-            save_policy(kept_policy(self.run_dir, self.episode), self.model, meta)
         atomic_torch_save(
             {
                 "format": TRAIN_FORMAT,
@@ -239,92 +246,39 @@ class DaggerTrainer:
         }
 
     # ---- Algorithm 1 ------------------------------------------------------------------
-    def _learner_actions(self, obs, fast: FastPolicy | None = None) -> np.ndarray:
-        """The learner's actions: ``fast`` (a :class:`FastPolicy` of the current weights, equal
-        to eval-mode eager within 1e-4) if given, else the eager model (bf16 runs)."""
-        if fast is not None:
-            return fast.act(obs["occupancy"], obs["gso"])
-        self.model.eval()
-        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.bf16):
-            out = self.model(
-                self.model.maps_tensor(obs["occupancy"]), gso_to_edge_index(obs["gso"])
-            )
-        return out.float().numpy()
-
-    def _landmark_hidden(self, info: dict) -> bool:
-        """Some landmark lies in no mobile robot's map square now (its expert label is unobservable)."""
-        return not all(landmarks_in_view(info["positions"], info["headings"], ~self.mobile))
-
-    def _some_robot_blind(self, info: dict) -> bool:
-        """Some mobile robot's map square holds no other robot now (its map shows nothing)."""
-        return len(blind_robots(info["positions"], info["headings"], ~self.mobile)) > 0
-
     def start(self, episode: int) -> tuple[dict, dict]:
-        """Reset the environment for ``episode``: the random start of its seed, or, for a share
-        ``hidden_start_share`` (``blind_start_share``) of the episodes (one coin of its own per
-        episode, so resume sees the same starts), the first start in a fixed sequence of seeds
-        derived from the episode's that hides some landmark from every mobile robot's map (that
-        leaves some mobile robot's map without any other robot)."""
-        cfg = self.cfg
-        seed = _episode_seed(cfg.seed, episode)
-        obs, info = self.env.reset(seed=seed)
-        coin = np.random.default_rng([cfg.seed, episode, 1]).random()
-        if coin < cfg.hidden_start_share:
-            wanted, what = self._landmark_hidden, "a hidden landmark"
-        elif coin < cfg.hidden_start_share + cfg.blind_start_share:
-            wanted, what = self._some_robot_blind, "a blind robot"
-        else:
-            return obs, info
-        for k in range(HIDDEN_START_TRIES):
-            if k:
-                obs, info = self.env.reset(seed=(seed + k * 7_919_111) % (2**31))
-            if wanted(info):
-                return obs, info
-        raise RuntimeError(f"no start with {what} in {HIDDEN_START_TRIES} draws")
+        """The start of ``episode`` in the in-process env (:meth:`Collector.start`)."""
+        return self.collector.start(episode)
 
     def collect(self, episode: int, rng: np.random.Generator) -> dict:
+        """Episode ``episode`` in this process, its snapshots straight into the data set."""
+        return self.collector.run(episode, rng, self.model, self.data.append)
+
+    def collect_round(self, episodes: list[int]) -> list[tuple[dict, np.random.Generator]]:
+        """A round's episodes with the current weights (on the Ray workers if ``workers`` > 0,
+        else here, one after the other); their snapshots appended to the data set in episode
+        order once all are in. Returns each episode's statistics and generator, in order."""
         cfg = self.cfg
-        beta = cfg.beta(episode)
-        obs, info = self.start(episode)
-        steps = int(round(cfg.max_episode_s / self.env.dt))
-        stride = max(1, int(round(cfg.sample_every_s / self.env.dt)))
-        window = deque()
-        wsum = 0.0
-        start_count = self.data.count
-        learner_share = []
-        skipped = 0
-        t = 0.0
-        fast = None if cfg.bf16 else FastPolicy(self.model)  # the weights are fixed until update()
-        for k in range(steps):
-            expert = info["expert_action"]
-            if k % stride == 0:
-                if cfg.skip_unobservable and self._landmark_hidden(info):
-                    skipped += 1
-                else:
-                    self.data.append(obs["occupancy"], obs["gso"], expert)
-            follow_expert = rng.random(self.n) < beta
-            if not follow_expert.all():
-                action = np.where(follow_expert[:, None], expert, self._learner_actions(obs, fast))
-            else:
-                action = expert
-            learner_share.append(1.0 - follow_expert[self.mobile].mean())
-            obs, _, _, _, info = self.env.step(action)
-            t, e = info["time"], info["formation_error"]
-            window.append((t, e))
-            wsum += e
-            while window[0][0] < t - 20.0 - 1e-9:
-                wsum -= window.popleft()[1]
-            if wsum / len(window) < cfg.early_stop_error:
-                break
-        return {
-            "beta": beta,
-            "length_s": t,
-            "formation_error": wsum / len(window),
-            "samples": self.data.count - start_count,
-            "skipped": skipped,
-            "learner_share": float(np.mean(learner_share)),
-            "last_obs": obs,
-        }
+        if cfg.workers:
+            if self.workers is None:
+                from bulletform.learning.workers import RayCollectors
+
+                self.workers = RayCollectors(cfg, cfg.workers, cfg.ray_address)
+            results = self.workers.run_round(episodes, self.model)
+        else:
+            results = []
+            for e in episodes:
+                snaps, stats, state = collect_episode(self.collector, self.model, e)
+                arrays = {"maps": snaps.maps, "gso": snaps.gso, "actions": snaps.actions}
+                results.append((arrays, stats, state))
+        out = []
+        for arrays, stats, state in results:
+            for m, g, a in zip(arrays["maps"], arrays["gso"], arrays["actions"], strict=True):
+                self.data.append(m, g, a)
+            rng = np.random.default_rng()
+            rng.bit_generator.state = state
+            out.append((stats, rng))
+        return out
 
     def update(self, rng: np.random.Generator) -> float:
         cfg = self.cfg
@@ -343,7 +297,7 @@ class DaggerTrainer:
             )
             target = torch.from_numpy(act.reshape(-1, 2))
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-                pred = self.model(x, edge_index)
+                pred = self.train_forward(x, edge_index)
             loss = F.mse_loss(
                 pred.float()[mobile], target[mobile]
             )  # eq. (4) up to the constant 1/2
@@ -386,6 +340,55 @@ class DaggerTrainer:
                     self.writer.add_scalar(f"eval/{tag}{key}_N{n}", value, episode)
         return out
 
+    def _log(
+        self,
+        e: int,
+        stats: dict,
+        loss: float,
+        collect_s: float,
+        update_s: float,
+        round_samples: int,
+        round_episodes: int,
+    ) -> None:
+        """Episode ``e``'s history row, tensorboard scalars, evaluation and kept policy."""
+        cfg = self.cfg
+        row = {k: v for k, v in stats.items() if k != "last_obs"}
+        row.update(
+            episode=e,
+            loss=loss,
+            collect_s=collect_s,
+            update_s=update_s,
+            dataset_size=self.data.count,
+            prior_records=self.D.prior_count,
+            peak_rss_mb=peak_rss_mb(),
+        )
+        w = self.writer
+        w.add_scalar("losses/mse", loss, e)
+        w.add_scalar("charts/beta", stats["beta"], e)
+        w.add_scalar("charts/episode_formation_error", stats["formation_error"], e)
+        w.add_scalar("charts/episode_length_s", stats["length_s"], e)
+        w.add_scalar("charts/dataset_size", self.data.count, e)
+        w.add_scalar("charts/dataset_mb", self.data.size_bytes() / 2**20, e)
+        w.add_scalar("charts/peak_rss_mb", row["peak_rss_mb"], e)
+        w.add_scalar("charts/samples_per_s", stats["samples"] / max(collect_s, 1e-9), e)
+        # snapshots per second of the round's collection wall time (all its workers together)
+        w.add_scalar(
+            "charts/collect_snapshots_per_s",
+            round_samples / max(collect_s * round_episodes, 1e-9),
+            e,
+        )
+        w.add_scalar("charts/workers", cfg.workers, e)
+        w.add_scalar("charts/updates_per_s", cfg.updates_per_episode / max(update_s, 1e-9), e)
+        w.add_scalar("charts/learner_share", stats["learner_share"], e)
+        if cfg.image_every and e % cfg.image_every == 0:
+            maps = stats["last_obs"]["occupancy"][:4, None].astype(np.float32)
+            w.add_images("maps/occupancy", maps, e)
+        if (cfg.eval_every and e % cfg.eval_every == 0) or e == cfg.episodes:
+            if cfg.eval_trials:
+                row["eval"] = {str(k): v for k, v in self.evaluate(e).items()}
+        self.history.append(row)
+        self._keep()
+
     def train(self) -> dict:
         cfg = self.cfg
         stop = _StopFlag()
@@ -394,54 +397,32 @@ class DaggerTrainer:
         bar = tqdm(total=cfg.episodes, initial=self.episode, desc=f"DAgger {cfg.task}", unit="ep")
         try:
             while self.episode < cfg.episodes and not stop.set:
-                e = self.episode + 1
-                rng = np.random.default_rng([cfg.seed, e])
-                torch.manual_seed(_episode_seed(cfg.seed, e))
+                first = self.episode + 1
+                episodes = list(range(first, min(first + cfg.episodes_per_round, cfg.episodes + 1)))
                 tc = time.time()
-                stats = self.collect(e, rng)
-                collect_s = time.time() - tc
-                tu = time.time()
-                loss = self.update(rng) if self.D.count else float("nan")
-                update_s = time.time() - tu
-                self.episode = e
-                row = {k: v for k, v in stats.items() if k != "last_obs"}
-                row.update(
-                    episode=e,
-                    loss=loss,
-                    collect_s=collect_s,
-                    update_s=update_s,
-                    dataset_size=self.data.count,
-                    prior_records=self.D.prior_count,
-                    peak_rss_mb=peak_rss_mb(),
-                )
-                w = self.writer
-                w.add_scalar("losses/mse", loss, e)
-                w.add_scalar("charts/beta", stats["beta"], e)
-                w.add_scalar("charts/episode_formation_error", stats["formation_error"], e)
-                w.add_scalar("charts/episode_length_s", stats["length_s"], e)
-                w.add_scalar("charts/dataset_size", self.data.count, e)
-                w.add_scalar("charts/dataset_mb", self.data.size_bytes() / 2**20, e)
-                w.add_scalar("charts/peak_rss_mb", row["peak_rss_mb"], e)
-                w.add_scalar("charts/samples_per_s", stats["samples"] / max(collect_s, 1e-9), e)
-                w.add_scalar(
-                    "charts/updates_per_s", cfg.updates_per_episode / max(update_s, 1e-9), e
-                )
-                w.add_scalar("charts/learner_share", stats["learner_share"], e)
-                if cfg.image_every and e % cfg.image_every == 0:
-                    maps = stats["last_obs"]["occupancy"][:4, None].astype(np.float32)
-                    w.add_images("maps/occupancy", maps, e)
-                if (cfg.eval_every and e % cfg.eval_every == 0) or e == cfg.episodes:
-                    if cfg.eval_trials:
-                        row["eval"] = {str(k): v for k, v in self.evaluate(e).items()}
-                self.history.append(row)
+                if cfg.episodes_per_round == 1 and not cfg.workers:  # Algorithm 1 as written
+                    rng = np.random.default_rng([cfg.seed, first])
+                    torch.manual_seed(_episode_seed(cfg.seed, first))
+                    done = [(self.collect(first, rng), rng)]
+                else:
+                    done = self.collect_round(episodes)
+                collect_s = (time.time() - tc) / len(episodes)  # a round's time, shared
+                round_samples = sum(stats["samples"] for stats, _ in done)
+                for e, (stats, rng) in zip(episodes, done, strict=True):
+                    torch.manual_seed(_episode_seed(cfg.seed, e))
+                    tu = time.time()
+                    loss = self.update(rng) if self.D.count else float("nan")
+                    update_s = time.time() - tu
+                    self.episode = e
+                    self._log(e, stats, loss, collect_s, update_s, round_samples, len(episodes))
+                    bar.set_postfix(
+                        beta=f"{stats['beta']:.2f}",
+                        loss=f"{loss:.4f}",
+                        err=f"{stats['formation_error']:.3f}",
+                    )
+                    bar.update(1)
                 self._save()
-                w.flush()
-                bar.set_postfix(
-                    beta=f"{stats['beta']:.2f}",
-                    loss=f"{loss:.4f}",
-                    err=f"{stats['formation_error']:.3f}",
-                )
-                bar.update(1)
+                self.writer.flush()
         finally:
             bar.close()
             for s, h in old.items():
@@ -458,6 +439,9 @@ class DaggerTrainer:
         return summary
 
     def close(self) -> None:
+        if self.workers is not None:
+            self.workers.close()
+            self.workers = None
         self.writer.close()
         self.data.close()
         self.D.close()

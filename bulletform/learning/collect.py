@@ -1,0 +1,180 @@
+"""DAgger's data collection (paper Algorithm 1, lines 6-14): one episode of the β-mixed policy.
+
+:class:`Collector` owns a pybullet world and runs episodes with given weights, handing each
+snapshot ``(o(t), S(t), u*(t))`` to a sink. The trainer runs one in its own process
+(``workers = 0``) or one per Ray worker (:mod:`bulletform.learning.workers`); everything random
+in episode ``e`` comes from ``(seed, e)``, so an episode's data do not depend on where it ran.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+import torch
+
+from bulletform.envs.factory import make_env
+from bulletform.learning.config import TrainConfig
+from bulletform.occupancy import blind_robots, landmarks_in_view
+from bulletform.policy.fast import FastPolicy
+from bulletform.policy.model import FormationPolicy, gso_to_edge_index
+
+HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark or blind start
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The env seed (and torch seed) of DAgger episode ``episode`` of a run seeded ``seed``."""
+    return (seed * 1_000_003 + episode) % (2**31)
+
+
+def env_kwargs_of(config: TrainConfig) -> dict:
+    """The env keywords a run trains with (and its policy file records)."""
+    kwargs = {"landmark_body": config.landmark_body}
+    if config.map_frame != "body":  # written only when set, so earlier policies' kwargs agree
+        kwargs["map_frame"] = config.map_frame
+    return kwargs
+
+
+Sink = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+
+
+class Collector:
+    """The training env of ``config`` and the episodes run in it."""
+
+    def __init__(self, config: TrainConfig):
+        self.cfg = config
+        self.env_kwargs = env_kwargs_of(config)
+        self.env = make_env(
+            config.task,
+            config.num_robots if config.task == "triangulation" else None,
+            lidar={"noise_std_m": config.lidar_noise_std_m},
+            **self.env_kwargs,
+        )
+        self.n = self.env.num_robots
+        self.mobile = ~self.env.landmark_mask
+
+    def _landmark_hidden(self, info: dict) -> bool:
+        """Some landmark lies in no mobile robot's map square now (its expert label is unobservable)."""
+        return not all(landmarks_in_view(info["positions"], info["headings"], ~self.mobile))
+
+    def _some_robot_blind(self, info: dict) -> bool:
+        """Some mobile robot's map square holds no other robot now (its map shows nothing)."""
+        return len(blind_robots(info["positions"], info["headings"], ~self.mobile)) > 0
+
+    def start(self, episode: int) -> tuple[dict, dict]:
+        """Reset the environment for ``episode``: the random start of its seed, or, for a share
+        ``hidden_start_share`` (``blind_start_share``) of the episodes (one coin of its own per
+        episode, so resume sees the same starts), the first start in a fixed sequence of seeds
+        derived from the episode's that hides some landmark from every mobile robot's map (that
+        leaves some mobile robot's map without any other robot)."""
+        cfg = self.cfg
+        seed = episode_seed(cfg.seed, episode)
+        obs, info = self.env.reset(seed=seed)
+        coin = np.random.default_rng([cfg.seed, episode, 1]).random()
+        if coin < cfg.hidden_start_share:
+            wanted, what = self._landmark_hidden, "a hidden landmark"
+        elif coin < cfg.hidden_start_share + cfg.blind_start_share:
+            wanted, what = self._some_robot_blind, "a blind robot"
+        else:
+            return obs, info
+        for k in range(HIDDEN_START_TRIES):
+            if k:
+                obs, info = self.env.reset(seed=(seed + k * 7_919_111) % (2**31))
+            if wanted(info):
+                return obs, info
+        raise RuntimeError(f"no start with {what} in {HIDDEN_START_TRIES} draws")
+
+    def _learner_actions(self, model, obs, fast: FastPolicy | None) -> np.ndarray:
+        """The learner's actions: ``fast`` (a :class:`FastPolicy` of the current weights, equal
+        to eval-mode eager within 1e-4) if given, else the eager model (bf16 runs)."""
+        if fast is not None:
+            return fast.act(obs["occupancy"], obs["gso"])
+        model.eval()
+        with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.cfg.bf16):
+            out = model(model.maps_tensor(obs["occupancy"]), gso_to_edge_index(obs["gso"]))
+        return out.float().numpy()
+
+    def run(
+        self, episode: int, rng: np.random.Generator, model: FormationPolicy, sink: Sink
+    ) -> dict:
+        """Episode ``episode`` with the learner ``model`` (its weights are not changed), the
+        β coin flips drawn from ``rng``; each kept snapshot goes to ``sink(maps, gso, expert)``.
+        Returns the episode's statistics (``last_obs``: the final observation)."""
+        cfg = self.cfg
+        beta = cfg.beta(episode)
+        obs, info = self.start(episode)
+        steps = int(round(cfg.max_episode_s / self.env.dt))
+        stride = max(1, int(round(cfg.sample_every_s / self.env.dt)))
+        window = deque()
+        wsum = 0.0
+        samples = 0
+        learner_share = []
+        skipped = 0
+        t = 0.0
+        fast = None if cfg.bf16 else FastPolicy(model)  # the weights are fixed for the episode
+        for k in range(steps):
+            expert = info["expert_action"]
+            if k % stride == 0:
+                if cfg.skip_unobservable and self._landmark_hidden(info):
+                    skipped += 1
+                else:
+                    sink(obs["occupancy"], obs["gso"], expert)
+                    samples += 1
+            follow_expert = rng.random(self.n) < beta
+            if not follow_expert.all():
+                action = np.where(
+                    follow_expert[:, None], expert, self._learner_actions(model, obs, fast)
+                )
+            else:
+                action = expert
+            learner_share.append(1.0 - follow_expert[self.mobile].mean())
+            obs, _, _, _, info = self.env.step(action)
+            t, e = info["time"], info["formation_error"]
+            window.append((t, e))
+            wsum += e
+            while window[0][0] < t - 20.0 - 1e-9:
+                wsum -= window.popleft()[1]
+            if wsum / len(window) < cfg.early_stop_error:
+                break
+        return {
+            "beta": beta,
+            "length_s": t,
+            "formation_error": wsum / len(window),
+            "samples": samples,
+            "skipped": skipped,
+            "learner_share": float(np.mean(learner_share)),
+            "last_obs": obs,
+        }
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class Snapshots:
+    """A sink that keeps an episode's snapshots in memory, for a worker to send back."""
+
+    def __init__(self):
+        self.maps, self.gso, self.actions = [], [], []
+
+    def __call__(self, maps: np.ndarray, gso: np.ndarray, actions: np.ndarray) -> None:
+        self.maps.append(np.asarray(maps, dtype=np.uint8).copy())
+        self.gso.append(np.asarray(gso).copy())
+        self.actions.append(np.asarray(actions, dtype=np.float32).copy())
+
+    def __len__(self) -> int:
+        return len(self.maps)
+
+
+def collect_episode(
+    collector: Collector, model: FormationPolicy, episode: int
+) -> tuple[Snapshots, dict, dict]:
+    """Episode ``episode`` into memory: its snapshots, its statistics and the state of its
+    generator ``default_rng([seed, episode])`` after the β coin flips (the episode's updates
+    draw their mini-batches from it next)."""
+    cfg = collector.cfg
+    rng = np.random.default_rng([cfg.seed, episode])
+    torch.manual_seed(episode_seed(cfg.seed, episode))
+    sink = Snapshots()
+    stats = collector.run(episode, rng, model, sink)
+    return sink, stats, rng.bit_generator.state

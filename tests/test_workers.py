@@ -1,0 +1,131 @@
+"""DAgger rounds and Ray collection workers: the data set and weights do not depend on K."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bulletform.learning.config import load_config
+from bulletform.learning.dagger import DaggerTrainer
+
+SMOKE = "train/smoke.toml"
+ROUND = [
+    "episodes_per_round=2",
+    "bf16=false",
+    "threads=1",
+]  # fp32: the learner drives via FastPolicy
+
+
+def _train(run_dir, episodes, sets=(), resume=False):
+    cfg = load_config(SMOKE, [f"episodes={episodes}", *ROUND, *sets])
+    t = DaggerTrainer(cfg, run_dir, resume=resume)
+    try:
+        t.train()
+        return t.history
+    finally:
+        t.close()
+
+
+def _same_run(a, b):
+    ca = torch.load(a / "checkpoint.pt", weights_only=True)
+    cb = torch.load(b / "checkpoint.pt", weights_only=True)
+    assert ca["episode"] == cb["episode"]
+    assert ca["dataset_count"] == cb["dataset_count"]
+    for k in ca["policy"]:
+        assert torch.equal(ca["policy"][k], cb["policy"][k]), k
+    for name in ("maps.bin", "gso.bin", "actions.bin"):
+        assert (a / "dataset" / name).read_bytes() == (b / "dataset" / name).read_bytes(), name
+
+
+def test_an_unreachable_ray_address_is_a_clear_error(tmp_path):
+    pytest.importorskip("ray")
+    cfg = load_config(SMOKE, [*ROUND, "workers=1", "ray_address=127.0.0.1:9"])
+    t = DaggerTrainer(cfg, tmp_path / "r")
+    try:
+        with pytest.raises(RuntimeError, match="ray_address='127.0.0.1:9'"):
+            t.train()
+    finally:
+        t.close()
+    # nothing was written to the data set, and no checkpoint claims an episode
+    assert t.data.count == 0
+    assert not (tmp_path / "r" / "checkpoint.pt").exists()
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+def test_rounds_use_one_set_of_weights_and_learner_drives(tmp_path):
+    """With R = 2 both episodes of a round are collected with the round's first weights: the
+    data of episodes 1-2 do not depend on the updates after episode 1 (with R = 1 they do)."""
+    hist = _train(tmp_path / "r", 4)
+    assert [h["episode"] for h in hist] == [1, 2, 3, 4]
+    assert any(h["learner_share"] > 0 for h in hist)  # beta < 1 from episode 2 on
+    assert hist[0]["collect_s"] == hist[1]["collect_s"]  # one measurement for the round
+    _train(tmp_path / "no-updates", 2, ["updates_per_episode=0"])
+    a, b = (tmp_path / d / "dataset" / "actions.bin" for d in ("r", "no-updates"))
+    assert b.read_bytes() == a.read_bytes()[: len(b.read_bytes())]
+    _train(tmp_path / "r1", 2, ["episodes_per_round=1"])
+    _train(tmp_path / "r1-no-updates", 2, ["episodes_per_round=1", "updates_per_episode=0"])
+    a, b = (tmp_path / d / "dataset" / "actions.bin" for d in ("r1", "r1-no-updates"))
+    assert a.read_bytes() != b.read_bytes()
+
+
+def test_one_and_two_workers_give_the_in_process_run(tmp_path, local_ray):
+    _train(tmp_path / "k0", 4)
+    _train(tmp_path / "k1", 4, ["workers=1"])
+    _train(tmp_path / "k2", 4, ["workers=2"])
+    _same_run(tmp_path / "k0", tmp_path / "k1")
+    _same_run(tmp_path / "k0", tmp_path / "k2")
+    # a run interrupted after its first round resumes with another K and ends the same
+    _train(tmp_path / "mixed", 2, ["workers=2"])
+    _train(tmp_path / "mixed", 4, ["workers=0"], resume=True)
+    _same_run(tmp_path / "k0", tmp_path / "mixed")
+
+
+def test_a_dead_worker_is_replaced_and_its_episode_rerun(tmp_path, local_ray):
+    from bulletform.learning.collect import Collector, collect_episode
+    from bulletform.learning.workers import RayCollectors
+    from bulletform.policy.model import FormationPolicy
+
+    cfg = load_config(SMOKE, ROUND)
+    torch.manual_seed(0)
+    model = FormationPolicy()
+    pool = RayCollectors(cfg, 2)
+    try:
+        local_ray.kill(pool.actors[0])  # dies before its first episode
+        got = pool.run_round([1, 2, 3], model)
+    finally:
+        pool.close()
+    here = Collector(cfg)
+    try:
+        for e, (arrays, stats, state) in zip([1, 2, 3], got, strict=True):
+            snaps, want, want_state = collect_episode(here, model, e)
+            assert np.array_equal(arrays["maps"], np.array(snaps.maps))
+            assert np.array_equal(arrays["actions"], np.array(snaps.actions))
+            assert stats["samples"] == want["samples"] and state == want_state
+    finally:
+        here.close()
+
+
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ("workers=-1", "workers=-1"),
+        ("workers=1.5", "workers"),
+        ("episodes_per_round=0", "episodes_per_round=0"),
+    ],
+)
+def test_bad_worker_settings_are_named(bad, match):
+    with pytest.raises(ValueError, match=match):
+        load_config(SMOKE, [bad])
+
+
+def test_ray_address_without_workers_is_refused():
+    with pytest.raises(ValueError, match="ray_address"):
+        load_config(SMOKE, ["ray_address=auto"])
