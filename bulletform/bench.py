@@ -303,6 +303,17 @@ def bench_dataset(records: int, batches: int) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def bench_training() -> dict:
+    """Learner updates per second (plain vs fast), their drift, collection rates and a DAgger
+    round with 0-2 Ray workers, in a fresh process (``bulletform.bench_training``)."""
+    cmd = [sys.executable, "-m", "bulletform.bench_training"]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+SECTIONS = ("lidar", "env_step", "gabriel", "policy", "closed_loop", "dataset", "training")
+
+
 def _span(closed_loop: dict, key: str, n: str) -> str:
     """``lo–hi`` of a closed-loop figure's runs."""
     runs = closed_loop["runs"][f"{key}/{n}"]
@@ -327,37 +338,101 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--dataset-batches", type=int, default=20_000, help="mini-batches read per growth stage"
     )
+    ap.add_argument(
+        "--only",
+        nargs="+",
+        choices=SECTIONS,
+        help="run only these sections and replace them in an existing --out file, each marked "
+        "with the machine it ran on (measured_on); the other sections are kept as they are",
+    )
     args = ap.parse_args(argv)
     import pybullet
     import torch
 
-    res = {
-        "machine": {
-            "cpu": cpu_model(),
-            "cpu_isa": cpu_isa(),
-            "cores": os.cpu_count(),
-            "torch": torch.__version__,
-            "pybullet": pybullet.getAPIVersion(),
-            "python": platform.python_version(),
-            "physics": physics_signature(),
-        }
+    machine = {
+        "cpu": cpu_model(),
+        "cpu_isa": cpu_isa(),
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+        "pybullet": pybullet.getAPIVersion(),
+        "python": platform.python_version(),
+        "physics": physics_signature(),
     }
-    for name, fn in (
-        ("lidar", lambda: bench_lidar(3 * args.reps)),
-        ("env_step", lambda: bench_env_step(args.steps)),
-        ("gabriel", lambda: bench_gabriel(args.reps)),
-        ("policy", lambda: bench_policy(args.reps)),
-        ("closed_loop", lambda: bench_closed_loop(args.steps, args.loop_repeats)),
-        ("dataset", lambda: bench_dataset(args.dataset_records, args.dataset_batches)),
-    ):
+    out = Path(args.out)
+    if args.only and out.is_file():
+        res = json.loads(out.read_text())
+    else:
+        res = {"machine": machine}
+    sections = {
+        "lidar": lambda: bench_lidar(3 * args.reps),
+        "env_step": lambda: bench_env_step(args.steps),
+        "gabriel": lambda: bench_gabriel(args.reps),
+        "policy": lambda: bench_policy(args.reps),
+        "closed_loop": lambda: bench_closed_loop(args.steps, args.loop_repeats),
+        "dataset": lambda: bench_dataset(args.dataset_records, args.dataset_batches),
+        "training": bench_training,
+    }
+    for name in args.only or SECTIONS:
         t = time.time()
-        res[name] = fn()
+        res[name] = sections[name]()
+        if args.only:
+            res[name]["measured_on"] = machine
         print(f"[{name} done in {time.time() - t:.0f} s]", flush=True)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(res, indent=2))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2))
+    rows = []
+    if all(k in res for k in SECTIONS[:-1]):
+        rows += _rows(res)
+    if "training" in res:
+        rows += _training_rows(res["training"])
+    w = max(len(r[0]) for r in rows)
+    for a, b, c in rows:
+        print(f"{a:<{w}}  {b:>16}  {c}")
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+def _training_rows(T: dict) -> list[tuple[str, str, str]]:
+    rows = [
+        (
+            "learner updates/s (fast/plain)",
+            f"{T['fast_vs_plain']:.2f}x",
+            f"fast {T['fast_updates_per_s']:.1f}/s, plain {T['plain_updates_per_s']:.1f}/s "
+            f"({T['fast_ms_per_update']:.0f} / {T['plain_ms_per_update']:.0f} ms)",
+        ),
+        (
+            "  max |ΔW| after 50 updates",
+            f"{T['max_weight_diff_50_updates']:.1e}",
+            f"tolerance {T['weight_tolerance_50_updates']:.1e} (plain fp32 vs float64 "
+            f"{T['plain_fp32_vs_fp64_max_weight_diff_50_updates']:.1e}); first-batch gradients "
+            f"{T['max_grad_diff_rel_first_batch']:.1e} of their largest (tolerance 1e-3)",
+        ),
+        *[
+            (
+                f"collection snapshots/s N={n}",
+                f"{T[f'expert_snapshots_per_s_N{n}']:.0f}",
+                f"expert-driven; learner-driven {T[f'learner_snapshots_per_s_N{n}']:.0f}",
+            )
+            for n in (5, 9)
+        ],
+    ]
+    for k in (0, 1, 2):
+        if f"round_collect_s_K{k}" in T:
+            start = f"; Ray start-up {T[f'ray_start_s_K{k}']:.1f} s" if k else ""
+            rows.append(
+                (
+                    f"4-episode round K={k}",
+                    f"{T[f'round_collect_s_K{k}']:.1f} s",
+                    f"collection wall time{start}",
+                )
+            )
+    return rows
+
+
+def _rows(res: dict) -> list[tuple[str, str, str]]:
     L, G, P, C = res["lidar"], res["gabriel"], res["policy"], res["closed_loop"]
     D = res["dataset"]
-    rows = [
+    return [
         (
             "LIDAR maps/s (N=9)",
             f"{L['maps_per_s']:.1f}",
@@ -445,11 +520,6 @@ def main(argv=None) -> int:
             "file-backed resident memory they leave",
         ),
     ]
-    w = max(len(r[0]) for r in rows)
-    for a, b, c in rows:
-        print(f"{a:<{w}}  {b:>16}  {c}")
-    print(f"\nwrote {args.out}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -30,6 +30,10 @@ class CollectWorker:
             PolicyConfig(hops=self.cfg.gnn_hops, aggregation=self.cfg.gnn_aggregation)
         )
 
+    def ready(self) -> bool:
+        """Returns once the worker's world and network exist (Ray builds actors lazily)."""
+        return True
+
     def run(self, episode: int, state_dict: dict) -> tuple[dict, dict, dict]:
         self.model.load_state_dict(state_dict)
         snaps, stats, rng_state = collect_episode(self.collector, self.model, episode)
@@ -72,6 +76,11 @@ class RayCollectors:
         self.config = config.to_dict()
         self.remote = ray.remote(num_cpus=1)(CollectWorker)
         self.actors = [self.remote.remote(self.config) for _ in range(workers)]
+        try:  # wait for every worker's world: a broken install fails here, not mid-round
+            ray.get([a.ready.remote() for a in self.actors])
+        except Exception as exc:  # noqa: BLE001
+            self.close()
+            raise RuntimeError(f"a collection worker could not start: {exc}") from exc
 
     def run_round(self, episodes: list[int], model: FormationPolicy) -> list[tuple]:
         """Each episode of ``episodes`` with ``model``'s current weights: ``(arrays, stats,
