@@ -303,10 +303,11 @@ def bench_dataset(records: int, batches: int) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def bench_training() -> dict:
+def bench_training(updates: int = 50, quick: bool = False) -> dict:
     """Learner updates per second (plain vs fast), their drift, collection rates and a DAgger
     round with 0-2 Ray workers, in a fresh process (``bulletform.bench_training``)."""
-    cmd = [sys.executable, "-m", "bulletform.bench_training"]
+    cmd = [sys.executable, "-m", "bulletform.bench_training", "--updates", str(updates)]
+    cmd += ["--quick"] if quick else []
     out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -337,6 +338,17 @@ def main(argv=None) -> int:
     )
     ap.add_argument(
         "--dataset-batches", type=int, default=20_000, help="mini-batches read per growth stage"
+    )
+    ap.add_argument(
+        "--training-updates",
+        type=int,
+        default=50,
+        help="learner updates timed per path (and compared) in the training section",
+    )
+    ap.add_argument(
+        "--training-quick",
+        action="store_true",
+        help="a smoke version of the training section (short episodes, no Ray rounds)",
     )
     ap.add_argument(
         "--only",
@@ -370,7 +382,7 @@ def main(argv=None) -> int:
         "policy": lambda: bench_policy(args.reps),
         "closed_loop": lambda: bench_closed_loop(args.steps, args.loop_repeats),
         "dataset": lambda: bench_dataset(args.dataset_records, args.dataset_batches),
-        "training": bench_training,
+        "training": lambda: bench_training(args.training_updates, args.training_quick),
     }
     for name in args.only or SECTIONS:
         t = time.time()
@@ -393,6 +405,7 @@ def main(argv=None) -> int:
 
 
 def _training_rows(T: dict) -> list[tuple[str, str, str]]:
+    k = T["updates"]
     rows = [
         (
             "learner updates/s (fast/plain)",
@@ -401,10 +414,10 @@ def _training_rows(T: dict) -> list[tuple[str, str, str]]:
             f"({T['fast_ms_per_update']:.0f} / {T['plain_ms_per_update']:.0f} ms)",
         ),
         (
-            "  max |ΔW| after 50 updates",
-            f"{T['max_weight_diff_50_updates']:.1e}",
-            f"tolerance {T['weight_tolerance_50_updates']:.1e} (plain fp32 vs float64 "
-            f"{T['plain_fp32_vs_fp64_max_weight_diff_50_updates']:.1e}); first-batch gradients "
+            f"  max |ΔW| after {k} updates",
+            f"{T[f'max_weight_diff_{k}_updates']:.1e}",
+            f"tolerance {T[f'weight_tolerance_{k}_updates']:.1e} (plain fp32 vs float64 "
+            f"{T[f'plain_fp32_vs_fp64_max_weight_diff_{k}_updates']:.1e}); first-batch gradients "
             f"{T['max_grad_diff_rel_first_batch']:.1e} of their largest (tolerance 1e-3)",
         ),
         *[

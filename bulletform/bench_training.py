@@ -32,7 +32,7 @@ def training_maps(episodes: int = 4, every: int = 10) -> tuple[np.ndarray, np.nd
     ``every`` steps): maps ``(T, 5, 100, 100)`` uint8, GSOs, expert actions."""
     from bulletform.envs.factory import make_env
 
-    maps, gso, act = [], [], []
+    maps, gso, act = [], [], []  # episodes = 1: a quick run (tests)
     env = make_env("triangulation", 5)
     try:
         for seed in range(episodes):
@@ -61,11 +61,11 @@ def _batches(maps, gso, act, count: int, teams: int = 4, seed: int = 0) -> list[
     return out
 
 
-def bench_learner(updates: int = 50, threads: int = 2) -> dict:
+def bench_learner(updates: int = 50, threads: int = 2, episodes: int = 4) -> dict:
     """Plain and sparse learner steps (RMSprop, lr 1e-4, the shipped recipe's mean GNN) on the
     same ``updates`` mini-batches, interleaved step by step so both see the same machine load."""
     torch.set_num_threads(threads)
-    maps, gso, act = training_maps()
+    maps, gso, act = training_maps(episodes)
     batches = _batches(maps, gso, act, updates)
     torch.manual_seed(0)
     plain = FormationPolicy(PolicyConfig(aggregation="mean")).train()
@@ -104,7 +104,7 @@ def bench_learner(updates: int = 50, threads: int = 2) -> dict:
             for p, q in zip(a.parameters(), b.parameters(), strict=True)
         )
 
-    plain_s, fast_s = (float(np.median(times[k][1:])) for k in ("plain", "fast"))
+    plain_s, fast_s = (float(np.median(times[k][1:] or times[k])) for k in ("plain", "fast"))
     occupied = float(np.mean(maps > 0))
     plain_vs_fp64 = gap(plain, exact)
     return {
@@ -119,11 +119,11 @@ def bench_learner(updates: int = 50, threads: int = 2) -> dict:
         "fast_vs_plain": plain_s / fast_s,
         "max_grad_diff_rel_first_batch": grad_rel,
         "grad_tolerance_rel": 1e-3,
-        "max_weight_diff_50_updates": gap(fast_model, plain),
-        "plain_fp32_vs_fp64_max_weight_diff_50_updates": plain_vs_fp64,
-        "fast_vs_fp64_max_weight_diff_50_updates": gap(fast_model, exact),
-        "weight_tolerance_50_updates": 2 * plain_vs_fp64,
-        "weight_tolerance_rule": "2 x the plain fp32 path's own gap to float64 on the same 50 "
+        f"max_weight_diff_{updates}_updates": gap(fast_model, plain),
+        f"plain_fp32_vs_fp64_max_weight_diff_{updates}_updates": plain_vs_fp64,
+        f"fast_vs_fp64_max_weight_diff_{updates}_updates": gap(fast_model, exact),
+        f"weight_tolerance_{updates}_updates": 2 * plain_vs_fp64,
+        "weight_tolerance_rule": "2 x the plain fp32 path's own gap to float64 on the same "
         "updates (RMSprop steps every entry by about +-10 lr whatever its gradient's size, so "
         "entries whose gradient is zero up to rounding move in a direction rounding sets)",
     }
@@ -199,13 +199,18 @@ def bench_round(workers: tuple[int, ...] = (0, 1, 2), seconds: float = 10.0) -> 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(prog="python -m bulletform.bench_training", description=__doc__)
     ap.add_argument("--updates", type=int, default=50, help="learner updates timed per path")
-    ap.add_argument("--no-ray", action="store_true", help="skip the K = 1, 2 rounds")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="a smoke run (tests): one episode of maps, 1 s episodes, no Ray rounds",
+    )
     args = ap.parse_args(argv)
     res = {}
+    q = args.quick
     for name, fn in (
-        ("learner", lambda: bench_learner(args.updates)),
-        ("collection", bench_collection),
-        ("round", lambda: bench_round((0,) if args.no_ray else (0, 1, 2))),
+        ("learner", lambda: bench_learner(args.updates, episodes=1 if q else 4)),
+        ("collection", lambda: bench_collection(1.0 if q else 20.0)),
+        ("round", lambda: bench_round((0,) if q else (0, 1, 2), 1.0 if q else 10.0)),
     ):
         t = time.time()
         res.update(fn())

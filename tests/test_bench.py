@@ -14,6 +14,7 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
         bench.main(
             ["--out", str(out), "--reps", "1", "--steps", "2", "--loop-repeats", "2"]
             + ["--dataset-records", "40", "--dataset-batches", "3"]
+            + ["--training-updates", "2", "--training-quick"]
         )
         == 0
     )
@@ -73,5 +74,15 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     assert [r["records"] for r in data["stages"]] == [0, 10, 20, 30, 40]
     assert all(r["peak_rss_mb"] >= r["rss_mb"] > 0 for r in data["stages"])
     assert data["stages"][-1]["disk_mb"] == 40 * (5 * 1250 + 4 + 40) / 2**20
+    tr = res["training"]  # the learner's paths side by side on the same mini-batches
+    assert tr["updates"] == 2 and tr["fast_updates_per_s"] > 0 and tr["plain_updates_per_s"] > 0
+    assert tr["fast_vs_plain"] == tr["plain_ms_per_update"] / tr["fast_ms_per_update"]
+    assert tr["max_grad_diff_rel_first_batch"] <= tr["grad_tolerance_rel"] == 1e-3
+    assert (
+        tr["weight_tolerance_2_updates"] == 2 * tr["plain_fp32_vs_fp64_max_weight_diff_2_updates"]
+    )
+    assert min(tr[f"{d}_snapshots_per_s_N{n}"] for d in ("expert", "learner") for n in (5, 9)) > 0
+    assert tr["round_collect_s_K0"] > 0 and "round_collect_s_K1" not in tr  # --training-quick
     printed = capsys.readouterr().out
     assert "closed loop N=9" in printed and "data set 40 snapshots" in printed
+    assert "learner updates/s (fast/plain)" in printed

@@ -67,6 +67,15 @@ def test_rounds_use_one_set_of_weights_and_learner_drives(tmp_path):
     assert [h["episode"] for h in hist] == [1, 2, 3, 4]
     assert any(h["learner_share"] > 0 for h in hist)  # beta < 1 from episode 2 on
     assert hist[0]["collect_s"] == hist[1]["collect_s"]  # one measurement for the round
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(tmp_path / "r"))
+    events.Reload()
+    tags = events.Tags()["scalars"]
+    for tag in ("charts/updates_per_s", "charts/collect_snapshots_per_s", "charts/workers"):
+        assert [s.step for s in events.Scalars(tag)] == [1, 2, 3, 4], tag
+    assert {s.value for s in events.Scalars("charts/workers")} == {0.0}
+    assert "losses/mse" in tags
     _train(tmp_path / "no-updates", 2, ["updates_per_episode=0"])
     a, b = (tmp_path / d / "dataset" / "actions.bin" for d in ("r", "no-updates"))
     assert b.read_bytes() == a.read_bytes()[: len(b.read_bytes())]
