@@ -51,6 +51,49 @@ def sample_start(
     return np.array(out).reshape(num, 2)
 
 
+class EdgeList:
+    """``info["edges"]``: the Gabriel edges ``(E, 2)`` int (each once, ``i < j``) as an object
+    that reads like that array (indexing, ``len``, iteration, ``np.asarray``, ``.shape``,
+    ``.astype`` ...) but is not an ``np.ndarray``: Gymnasium's vector envs stack every ndarray
+    entry of ``info`` into one array, which fails when E differs between envs, and keep any other
+    object as it is (an object array of these). ``.array`` is the plain array."""
+
+    __slots__ = ("array",)
+
+    def __init__(self, edges: np.ndarray):
+        self.array = np.asarray(edges)
+
+    def __array__(self, dtype=None, copy=None):
+        a = self.array if dtype is None else self.array.astype(dtype)
+        return a.copy() if copy else a
+
+    def __getitem__(self, key):
+        return self.array[key]
+
+    def __len__(self) -> int:
+        return len(self.array)
+
+    def __iter__(self):
+        return iter(self.array)
+
+    def __eq__(self, other):
+        return self.array == np.asarray(other)
+
+    def __getattr__(self, name):  # shape, dtype, astype, tolist, T, copy ...
+        if name == "array":
+            raise AttributeError(name)
+        return getattr(self.array, name)
+
+    def __getstate__(self):
+        return self.array
+
+    def __setstate__(self, state):
+        self.array = state
+
+    def __repr__(self) -> str:
+        return f"EdgeList({self.array.tolist()})"
+
+
 class FormationEnvBase(gym.Env):
     """Common machinery; see :class:`~bulletform.envs.formation.FormationEnv` for the user's manual."""
 
@@ -210,7 +253,8 @@ class FormationEnvBase(gym.Env):
             "formation_error": error,
             "time": self._steps * self.dt,
             "landmark_mask": self.landmark_mask.copy(),
-            "edges": edges,
+            "edges": EdgeList(edges),  # (E, 2), see EdgeList
+            "num_edges": len(edges),
         }
         return {"occupancy": maps, "gso": gso}, info
 

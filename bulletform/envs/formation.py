@@ -43,7 +43,10 @@ class FormationEnv(FormationEnvBase):
 
     ## Info
     ``positions (N, 2)`` m, ``headings (N,)`` rad, ``expert_action (N, 2)``, ``formation_error``,
-    ``time`` s, ``landmark_mask (N,)``, ``edges (E, 2)`` (Gabriel edges, i < j).
+    ``time`` s, ``landmark_mask (N,)``, ``edges`` (the Gabriel edges, i < j, as an
+    :class:`~bulletform.envs.base.EdgeList`: it reads like an ``(E, 2)`` int array, and is not an
+    ndarray so that Gymnasium's vector envs, which stack ndarray entries, keep it as an object),
+    ``num_edges`` (E).
 
     ## Arguments
     ``num_robots`` (5, any integer >= 2), ``d_star`` (2.0 m), ``dt`` (0.05 s), ``max_wheel_speed``
@@ -62,10 +65,13 @@ class FormationEnv(FormationEnvBase):
 
     ## Version History
     * v0: initial version.
-    * v0, sixteenth session: physics at 120 Hz with 20 solver iterations (was 240 Hz, 50) and the
+    * v0, 2026-12-17 (commit a9d10bd): physics at 120 Hz with 20 solver iterations (was 240 Hz, 50) and the
       P3-DX's centre of mass 5 cm behind the axle (was on it, so the robot tipped onto its nose);
       trajectories differ from earlier ones. ``physics_hz=240, solver_iterations=50`` restores
       the former settings, the former URDF is in git history (``urdf/README.md``).
+    * v0, 2026-12-18: ``info["edges"]`` is an ``EdgeList`` (was an ndarray of varying shape, which
+      ``gymnasium.make_vec`` could not stack) and ``info["num_edges"]`` is new; observations
+      and dynamics unchanged.
 
     ## Example
     >>> import gymnasium as gym, bulletform
