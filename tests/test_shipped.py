@@ -33,3 +33,51 @@ def test_shipped_policy_loads_and_acts(name):
         np.testing.assert_allclose(policy.act(obs, decentralized=True), a, atol=1e-4)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policy_with_its_registered_env_acts_or_refuses_loudly(name):
+    """``gym.make(ENV_IDS[task])`` + ``load_policy(task)``: the policy acts where the default env
+    makes the maps it was trained on (triangulation), and refuses, naming the setting and the
+    fix, where it does not (line: compass maps; circle: beacon landmarks); ``policy.make_env()``
+    makes the env it was trained in, with overrides."""
+    import gymnasium as gym
+
+    policy = bulletform.load_policy(name)
+    env = gym.make(bulletform.ENV_IDS[name])
+    try:
+        obs, _ = env.reset(seed=0)
+        if policy.env_kwargs.get("map_frame", "body") == "body" and (
+            policy.env_kwargs.get("landmark_body", "robot") == "robot"
+        ):
+            assert policy.act(obs).shape == (env.unwrapped.num_robots, 2)
+        else:
+            with pytest.raises(ValueError, match=r"policy\.make_env\(\)") as err:
+                policy.act(obs)
+            assert ("map_frame" in str(err.value)) == ("map_frame" in policy.env_kwargs)
+    finally:
+        env.close()
+    env = policy.make_env(lidar={"azimuth_resolution_deg": 2.0})
+    try:
+        obs, _ = env.reset(seed=0)
+        assert env.unwrapped.map_frame == policy.env_kwargs.get("map_frame", "body")
+        assert env.unwrapped.landmark_body == policy.env_kwargs.get("landmark_body", "robot")
+        assert obs["occupancy"].settings["task"] == name
+        assert policy.act(obs).shape == (env.unwrapped.num_robots, 2)
+    finally:
+        env.close()
+
+
+def test_a_policy_refuses_another_tasks_maps_and_unknown_names_list_the_shipped():
+    policy = bulletform.load_policy("triangulation")
+    env = make_env("line", None, lidar={"azimuth_resolution_deg": 2.0})
+    try:
+        obs, _ = env.reset(seed=0)
+        with pytest.raises(ValueError, match="task='line'"):
+            policy.act(obs)
+        # maps that carry no settings (a copy, a recorded file) are not checked
+        assert policy.act({k: np.array(v) for k, v in obs.items()}).shape == (7, 2)
+    finally:
+        env.close()
+    with pytest.raises(FileNotFoundError, match="triangulation, line, circle"):
+        bulletform.load_policy("hexagon")

@@ -94,6 +94,26 @@ class EdgeList:
         return f"EdgeList({self.array.tolist()})"
 
 
+class OccupancyMaps(np.ndarray):
+    """``obs["occupancy"]``: the ``uint8 (N, 100, 100)`` maps, carrying ``settings``: the env
+    keywords that shaped them (``task``, ``map_frame``, ``landmark_body``), so that a policy
+    trained on other maps refuses them (:meth:`~bulletform.policy.checkpoint.Policy.act`)
+    instead of acting on them silently. Slices and views keep ``settings``; copies made by
+    ``np.array`` or ``np.asarray(..., dtype)`` and stacks (a vector env's batch) are plain
+    arrays without them."""
+
+    def __new__(cls, maps: np.ndarray, settings: dict):
+        obj = np.asarray(maps).view(cls)
+        obj.settings = settings
+        return obj
+
+    def __array_finalize__(self, obj):
+        self.settings = getattr(obj, "settings", None)
+
+    def __reduce__(self):  # pickled (an async vector env's pipe) as the plain array
+        return np.asarray(self).__reduce__()
+
+
 class FormationEnvBase(gym.Env):
     """Common machinery; see :class:`~bulletform.envs.formation.FormationEnv` for the user's manual."""
 
@@ -146,6 +166,12 @@ class FormationEnvBase(gym.Env):
         )
         self.action_space = spaces.Box(-1.0, 1.0, (n, 2), np.float32)
         self._zero_maps = np.zeros((n, MAP_SIZE, MAP_SIZE), dtype=np.uint8)
+        # what shaped the maps, carried by every observation (OccupancyMaps)
+        self._map_settings = {
+            "task": task.name,
+            "map_frame": map_frame,
+            "landmark_body": landmark_body,
+        }
         self._steps = 0
         self._state = None
 
@@ -256,7 +282,7 @@ class FormationEnvBase(gym.Env):
             "edges": EdgeList(edges),  # (E, 2), see EdgeList
             "num_edges": len(edges),
         }
-        return {"occupancy": maps, "gso": gso}, info
+        return {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}, info
 
     def render(self):
         if self.render_mode != "rgb_array":

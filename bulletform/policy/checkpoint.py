@@ -176,8 +176,45 @@ class Policy:
     def is_ensemble(self) -> bool:
         return len(self.models) > 1
 
+    def expected_maps(self) -> dict:
+        """The map settings this policy was trained on (``OccupancyMaps.settings``)."""
+        return {
+            "task": self.task,
+            "map_frame": self.env_kwargs.get("map_frame", "body"),
+            "landmark_body": self.env_kwargs.get("landmark_body", "robot"),
+        }
+
+    def check_maps(self, occupancy) -> None:
+        """``ValueError`` if ``occupancy`` carries env settings (an env's ``OccupancyMaps``)
+        other than those this policy was trained with; maps that carry none are not checked."""
+        settings = getattr(occupancy, "settings", None)
+        if not settings or self.task is None:
+            return
+        want = self.expected_maps()
+        bad = sorted(k for k, v in want.items() if settings.get(k) != v)
+        if bad:
+            got = ", ".join(f"{k}={settings.get(k)!r}" for k in bad)
+            need = ", ".join(f"{k}={want[k]!r}" for k in bad)
+            raise ValueError(
+                f"this {self.task} policy was trained on maps with {need}, but these come from an "
+                f"env with {got}: make its env with policy.make_env() (or pass "
+                f"**policy.env_kwargs to gymnasium.make)"
+            )
+
+    def make_env(self, **overrides):
+        """``gymnasium.make`` of this policy's task with the env keywords it was trained with
+        (``env_kwargs``), updated by ``overrides`` (e.g. ``num_robots=9``)."""
+        import gymnasium as gym
+
+        from bulletform import ENV_IDS
+
+        if self.task not in ENV_IDS:
+            raise ValueError(f"policy has no known task ({self.task!r}); tasks: {list(ENV_IDS)}")
+        return gym.make(ENV_IDS[self.task], **{**self.env_kwargs, **overrides})
+
     def act(self, obs: dict, decentralized: bool = False) -> np.ndarray:
         occ, gso = obs["occupancy"], obs["gso"]
+        self.check_maps(occ)
         if decentralized:
             acts = [m.act_decentralized(occ, gso) for m in self.models]
         elif self._fast is not None:
