@@ -49,5 +49,7 @@ for _ in range(args.steps):
     obs, *_ = env.step(policy.act(obs))
 elapsed = time.perf_counter() - t
 prof.stop()
-print(f"lidar: {args.lidar_source or 'current'}; {1e3 * elapsed / args.steps:.1f} ms per closed-loop step")
+print(
+    f"lidar: {args.lidar_source or 'current'}; {1e3 * elapsed / args.steps:.1f} ms per closed-loop step"
+)
 print(prof.output_text(unicode=False, color=False))

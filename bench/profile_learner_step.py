@@ -53,7 +53,9 @@ for k, block in enumerate(model.encoder.blocks):
     g = torch.randn_like(inputs[k + 1])
     fw = ms(lambda: block(inp))
     fb = ms(lambda: block(inp).backward(g))
-    print(f"  block {k + 1} {str(tuple(inp.shape)):18s} forward {fw:6.1f}  forward+backward {fb:6.1f}")
+    print(
+        f"  block {k + 1} {str(tuple(inp.shape)):18s} forward {fw:6.1f}  forward+backward {fb:6.1f}"
+    )
 
 
 def step(forward, batch):

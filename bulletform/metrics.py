@@ -1,4 +1,4 @@
-"""Performance metrics of paper section 4.3, made precise in DESIGN.md. Pure functions of a recorded series.
+"""Performance metrics of paper section 4.3, made precise in docs/design.md. Pure functions of a recorded series.
 
 ``times (T,)`` in seconds (increasing), ``errors (T,)`` the instantaneous ``E_g/d*``.
 """

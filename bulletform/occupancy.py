@@ -1,4 +1,4 @@
-"""Egocentric occupancy maps from LIDAR points (DESIGN.md "Observation").
+"""Egocentric occupancy maps from LIDAR points (docs/design.md, "Environments").
 
 Cell ``[i, j]`` covers body-frame ``x in [(i-50)*0.1, (i-49)*0.1)`` m (forward) and
 ``y in [(j-50)*0.1, (j-49)*0.1)`` m (left): 10 m x 10 m centred on the robot. Pure numpy.

@@ -84,9 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     summary["peak_rss_mb"] = peak_rss_mb()
     summary["wall_s"] = time.time() - t0
     summary_path = Path(args.run_dir) / "train_summary.json"
-    previous = json.loads(summary_path.read_text()) if summary_path.exists() else {"sessions": []}
-    previous["sessions"].append(summary)
-    previous["total_wall_s"] = sum(s["wall_s"] for s in previous["sessions"])
+    previous = (
+        json.loads(summary_path.read_text()) if summary_path.exists() else {"invocations": []}
+    )
+    previous["invocations"].append(summary)
+    previous["total_wall_s"] = sum(s["wall_s"] for s in previous["invocations"])
     previous["config"] = cfg.to_dict()
     summary_path.write_text(json.dumps(previous, indent=2))
     print(json.dumps(summary, indent=2))

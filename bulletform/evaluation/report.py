@@ -133,7 +133,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     lines = [
         f"# bulletform evaluation — {header}",
         "",
-        "Metrics as defined in DESIGN.md: Ē_g/d* = mean of E_g/d* over the last 20 s; success(τ) = the 20 s "
+        "Metrics as defined in docs/design.md: Ē_g/d* = mean of E_g/d* over the last 20 s; success(τ) = the 20 s "
         "trailing mean stays below τ from some t_c to the end; T_converge = that smallest t_c; T_settle = "
         "classic settling time of the instantaneous error. Medians with [25th, 75th] percentiles.",
         "",
@@ -150,7 +150,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
         "",
     ]
     physics = Counter(
-        r.get("physics", "not recorded (before the sixteenth session)") for r in results
+        r.get("physics", "not recorded (before commit a9d10bd, 2026-12-17)") for r in results
     )
     listed = ", ".join(f"{c} ({n})" for c, n in sorted(physics.items()))
     lines += [f"Trials per physics (settings, URDFs' SHA-256): {listed}.", ""]
@@ -194,7 +194,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
             )
         lines += [
             "",
-            "The paper's T_converge cannot be reproduced from its wording (DESIGN.md); compare "
+            "The paper's T_converge cannot be reproduced from its wording (docs/design.md); compare "
             "learned against expert within this table.",
             "",
         ]

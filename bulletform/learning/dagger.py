@@ -429,7 +429,7 @@ class DaggerTrainer:
                 signal.signal(s, h)
         summary = {
             "episodes": self.episode,
-            "wall_s_this_session": time.time() - t0,
+            "train_loop_wall_s": time.time() - t0,
             "dataset_records": self.data.count,
             "prior_records": self.D.prior_count,
             "dataset_mb": self.data.size_bytes() / 2**20,

@@ -6,7 +6,7 @@ Grows a :class:`~bulletform.learning.dataset.TeamDataset` of 5-robot snapshots i
 snapshots (16 robot samples, as training does) uniformly from all of it. It prints, as JSON, the
 process's peak and current resident memory (anonymous and file-backed, ``/proc/self/status``)
 after each stage, then the file-backed memory that as many mini-batch reads of the final data
-set's maps leave through an ``np.memmap`` (how the data set read until the twenty-fifth session). Run in its own process by ``make bench``.
+set's maps leave through an ``np.memmap`` (how the data set read before commit 52d7953, 2026-12-18). Run in its own process by ``make bench``.
 """
 
 from __future__ import annotations

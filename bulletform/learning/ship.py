@@ -46,7 +46,7 @@ def run_summary(run: Path) -> dict:
         "final_loss": history[-1]["loss"] if history else None,
         "collect_s": sum(h["collect_s"] for h in history),
         "update_s": sum(h["update_s"] for h in history),
-        "sessions": summary.get("sessions", []),
+        "invocations": summary.get("invocations", []),
         "total_wall_s": summary.get("total_wall_s"),
         "init_policy": (
             json.loads((run / "init_policy.json").read_text())

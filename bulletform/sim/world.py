@@ -26,7 +26,7 @@ LEFT_WHEEL, RIGHT_WHEEL = 0, 1  # joint indices in p3dx.urdf
 WHEEL_MAX_TORQUE_NM = (
     40.0  # motor torque limit; strong enough to track commands within a substep or two
 )
-# Physics defaults since the sixteenth session (urdf/README.md, "Physics settings"): with the
+# Physics defaults since commit a9d10bd (2026-12-17) (urdf/README.md, "Physics settings"): with the
 # centre of mass behind the axle these follow eq. (1) more closely than the former 240 Hz / 50
 # iterations did with the tipping robot, at about a third of the cost
 PHYSICS_HZ = 120.0

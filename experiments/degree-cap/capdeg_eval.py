@@ -7,7 +7,7 @@ trained on. Teams of up to 5 robots are unchanged. This script patches ``Aggrega
 (evaluation's workers fork, so they inherit it) and runs ``python -m bulletform.evaluate`` with
 the given arguments:
 
-    python reports/degree-cap/capdeg_eval.py --policy triangulation --num-robots 9 --trials 10 \\
+    python experiments/degree-cap/capdeg_eval.py --policy triangulation --num-robots 9 --trials 10 \\
         --duration 60 --seed 90000 --workers 2 --no-figures --out reports/degree-cap/n9
 """
 

@@ -1,6 +1,6 @@
-"""The jam traces of reports/line-heading-240/README.md (twenty-first session).
+"""The jam traces of reports/line-heading-240/README.md (2026-12-18).
 
-    python reports/line-heading-240/trace_jam.py POLICY SEED [HANDOVER_S]
+    python experiments/line-heading-240/trace_jam.py POLICY SEED [HANDOVER_S]
 
 Runs one 60 s line start (the env keywords the policy records, the fused fp32 path that
 `evaluate` runs) and prints, every 5 s, E_g/d* and the mobile robots' positions; at t = 5, 10, 30

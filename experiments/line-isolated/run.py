@@ -2,11 +2,11 @@
 
 The paper's problem statement (section 3, "starting from any initial positions that there's at
 least one robot within the neighborhood of each robot") excludes such starts; the paper's random
-start (a 5 m disc, DESIGN.md) does not. This script finds the first ``--count`` seeds from
+start (a 5 m disc, docs/design.md) does not. This script finds the first ``--count`` seeds from
 ``--first-seed`` whose line start puts some mobile robot's 10 m x 10 m egocentric map square
 around no other robot (landmarks included; `occupancy.in_map`), and runs each controller on them (60 s).
 
-    python reports/line-isolated/run.py --out reports/line-isolated line /tmp/old_line.pt expert
+    python experiments/line-isolated/run.py --out reports/line-isolated line /tmp/old_line.pt expert
 """
 
 from __future__ import annotations

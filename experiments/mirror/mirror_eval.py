@@ -6,7 +6,7 @@ wheels swapped, every robot's mirrored map going through the same graph (a refle
 The tasks are symmetric under that reflection and so is the expert; the network is not (at the
 expert's formations it turns left, README "A mirror-symmetric policy"). This script patches ``Policy.act`` and runs ``python -m bulletform.evaluate`` with the given arguments:
 
-    python reports/mirror/mirror_eval.py --policy triangulation --num-robots 9 --trials 10 \\
+    python experiments/mirror/mirror_eval.py --policy triangulation --num-robots 9 --trials 10 \\
         --duration 60 --seed 90000 --workers 2 --no-figures --out reports/mirror/n9
 """
 

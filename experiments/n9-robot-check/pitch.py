@@ -1,11 +1,11 @@
 """How often the P3-DX tips onto its nose (urdf/README.md, "Centre of mass").
 
-    python reports/n9-robot-check/pitch.py expert 9 400 0 1
-    python reports/n9-robot-check/pitch.py learned 9 600 1900 1901
+    python experiments/n9-robot-check/pitch.py expert 9 400 0 1
+    python experiments/n9-robot-check/pitch.py learned 9 600 1900 1901
 
 Prints, per seed: the 1st/50th/99th percentile of the robots' pitch (degrees, nose down > 0),
 the share of robot-steps pitched beyond 5 degrees, and the share with the body box (link -1)
-touching the ground. The URDFs are the corrected ones since the sixteenth session; run with
+touching the ground. The URDFs are the corrected ones since commit a9d10bd (2026-12-17); run with
 ``PYTHONPATH`` pointing at a checkout of 6d06552 or earlier to measure the former robot.
 """
 

@@ -1,6 +1,6 @@
 """Physics settings compared (urdf/README.md, "Physics settings"): one markdown row per setting.
 
-    python reports/physics-settings/compare.py 240/50 120/20 ...
+    python experiments/physics-settings/compare.py 240/50 120/20 ...
 
 Each row: the four drives of ``tests/test_robot.py`` (error after 2 s against eq. (1), cm /
 degrees; straight, in place, arc left, arc right), the creep of three robots standing 10 s with

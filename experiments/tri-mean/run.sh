@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Evaluations of reports/tri-mean/README.md: kept policies of runs/tri-mean (train/quick-triangulation-mean.toml)
 # on the 8 validation starts of the earlier triangulation comparisons (seeds 7000-7007, 60 s).
-# Usage: bash reports/tri-mean/run.sh EPISODE N   (e.g. 250 9); writes reports/tri-mean/nN-epEPISODE.jsonl
+# Usage: bash experiments/tri-mean/run.sh EPISODE N   (e.g. 250 9); writes reports/tri-mean/nN-epEPISODE.jsonl
 set -euo pipefail
 ep=$(printf "%04d" "$1"); n=$2
 out=$(mktemp -d)
