@@ -4,7 +4,7 @@ STAMP   := .venv/.installed
 THREADS ?= 2
 EXTRAS  ?= dev,pettingzoo
 
-.PHONY: install test lint train eval bench clean
+.PHONY: install test test-fast lint train eval bench clean
 
 install: $(STAMP)
 
@@ -17,9 +17,13 @@ $(STAMP): pyproject.toml constraints-cpu.txt
 test: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider tests
 
+# the unit tests: no simulator episode longer than a few seconds, no training, pools or Ray
+test-fast: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider -m "not slow" tests
+
 lint: $(STAMP)
-	$(PY) -m ruff check bulletform tests
-	$(PY) -m ruff format --check bulletform tests
+	$(PY) -m ruff check bulletform tests bench experiments
+	$(PY) -m ruff format --check bulletform tests bench experiments
 
 train: $(STAMP)
 	$(PY) -m bulletform.train --config train/paper.toml --run-dir runs/paper-triangulation --resume-if-exists
