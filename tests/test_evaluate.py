@@ -296,7 +296,7 @@ def test_summary_counts_trials_per_physics(tmp_path):
     text = write_summary(rows, tmp_path, "test")
     assert (
         "Trials per physics (settings, URDFs' SHA-256): 120 Hz, 20 iterations, urdf a (2), "
-        "not recorded (before the sixteenth session) (1)."
+        "not recorded (before commit a9d10bd, 2026-12-17) (1)."
     ) in text
 
 

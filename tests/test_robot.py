@@ -85,7 +85,7 @@ def test_motion_follows_kinematic_model(wheels):
 
 def test_robots_at_rest_stay_put():
     """Three robots with zero wheel speeds for 10 s neither turn nor slide: less than 0.2 deg and
-    1 mm. Measured 0.03 deg / 0.12 mm; with a frictionless caster (before the sixteenth session)
+    1 mm. Measured 0.03 deg / 0.12 mm; with a frictionless caster (before commit a9d10bd)
     they turned by 2.1-5.0 deg at 20 solver iterations, 0.5-1.3 deg at 50 (120 Hz), see
     urdf/README.md, "Physics settings"."""
     world = World()

@@ -16,7 +16,7 @@ SMOKE = "train/smoke.toml"
 
 
 def train(cfg, run_dir, resume=False):
-    """One training session of ``cfg`` in ``run_dir``, closed whatever happens."""
+    """One training invocation of ``cfg`` in ``run_dir``, closed whatever happens."""
     t = DaggerTrainer(cfg, run_dir, resume=resume)
     try:
         t.train()
@@ -34,7 +34,7 @@ def test_smoke_run_writes_checkpoint_policy_and_tensorboard(tmp_path):
     assert (r / "checkpoint.pt").exists() and (r / "policy.pt").exists()
     assert list(r.glob("events.out.tfevents.*"))
     summary = json.loads((r / "train_summary.json").read_text())
-    assert summary["sessions"][0]["episodes"] == 4
+    assert summary["invocations"][0]["episodes"] == 4
     pol = load_policy(r / "policy.pt")
     assert pol.task == "triangulation"
 
@@ -220,7 +220,7 @@ def test_prior_data_joins_the_updates_and_is_recorded(tmp_path, capsys):
     assert "another shape" in capsys.readouterr().err and not (tmp_path / "bad").exists()
     for name, eps in (("straight", [2]), ("split", [1, 2])):
         for k, e in enumerate(eps):
-            if k > 0:  # the prior run grows between the sessions; D keeps its first cut
+            if k > 0:  # the prior run grows between the invocations; D keeps its first cut
                 run(tmp_path / "first", 2, resume=True)
             train(load_config(SMOKE, sets + [f"episodes={e}"]), tmp_path / name, resume=k > 0)
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
