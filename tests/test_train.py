@@ -424,7 +424,12 @@ def test_hidden_start_share_needs_a_landmark_task():
 
 
 @pytest.mark.parametrize(
-    "path", sorted(str(p) for p in __import__("pathlib").Path("train").glob("*.toml"))
+    "path",
+    sorted(
+        str(p)
+        for pattern in ("train/*.toml", "experiments/*/*.toml")
+        for p in __import__("pathlib").Path().glob(pattern)
+    ),
 )
 def test_every_committed_train_config_loads(path):
     load_config(path)  # raises on an unknown key, a wrong type or an impossible value
