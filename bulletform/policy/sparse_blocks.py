@@ -16,6 +16,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from bulletform.policy.tiled import is_max_pool_2
+
 MAX_OCCUPIED_SHARE = 0.05  # fuller maps run the plain blocks (the sparse path stops paying)
 
 
@@ -39,17 +41,7 @@ def _fits(block: nn.Module, pooled: bool) -> bool:
         and isinstance(bn.momentum, float)
         and isinstance(relu, nn.ReLU)
     )
-    if ok and pooled:
-        pool = block[3]
-        ok = (
-            isinstance(pool, nn.MaxPool2d)
-            and pool.kernel_size in (2, (2, 2))
-            and pool.stride in (2, (2, 2))
-            and pool.padding in (0, (0, 0))
-            and pool.dilation in (1, (1, 1))
-            and not pool.ceil_mode
-        )
-    return ok
+    return ok and (not pooled or is_max_pool_2(block[3]))
 
 
 class _Rows(torch.autograd.Function):

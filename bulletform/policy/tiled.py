@@ -38,7 +38,11 @@ def tileable(block: nn.Module) -> bool:
         return False
     if len(block) == 3:
         return True
-    pool = block[2]
+    return is_max_pool_2(block[2])
+
+
+def is_max_pool_2(pool: nn.Module) -> bool:
+    """Whether ``pool`` is a plain 2x2 max-pool of stride 2 (no padding, dilation or ceil mode)."""
     return (
         isinstance(pool, nn.MaxPool2d)
         and pool.kernel_size in (2, (2, 2))
