@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch.profiler import ProfilerActivity, profile
 
-from bulletform.bench_training import _batches, training_maps
+from bulletform.cli.bench_training import _batches, training_maps
 from bulletform.machine import cpu_model
 from bulletform.policy.model import FormationPolicy, PolicyConfig
 from bulletform.policy.sparse_blocks import SparseTrainingForward

@@ -1,99 +1,10 @@
-"""``python -m bulletform.train``: DAgger training (paper Algorithm 1) from a TOML config.
+"""``python -m bulletform.train`` (DAgger training): kept so older commands work; the
+program is :mod:`bulletform.cli.train`."""
 
-Examples::
-
-    python -m bulletform.train --config train/paper.toml --run-dir runs/paper
-    python -m bulletform.train --config train/quick.toml --run-dir runs/quick --set episodes=20
-    python -m bulletform.train --config train/quick.toml --run-dir runs/quick --resume
-"""
-
-from __future__ import annotations
-
-import argparse
-import json
 import sys
-import time
-from pathlib import Path
 
-from bulletform.learning.config import TrainConfig, load_config
-
-
-def build_parser() -> argparse.ArgumentParser:
-    docs = TrainConfig.field_docs()
-    keys = "\n".join(f"  {k:24s} {v}" for k, v in docs.items())
-    ap = argparse.ArgumentParser(
-        prog="python -m bulletform.train",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog=f"config keys (TOML or --set):\n{keys}",
-    )
-    ap.add_argument("--config", required=True, help="TOML file under train/ (flat keys, see below)")
-    ap.add_argument(
-        "--run-dir", required=True, help="where checkpoints, the data set and tensorboard logs go"
-    )
-    ap.add_argument(
-        "--resume", action="store_true", help="continue the run in --run-dir from its checkpoint"
-    )
-    ap.add_argument(
-        "--resume-if-exists",
-        action="store_true",
-        help="resume when --run-dir holds a checkpoint, else start (used by `make train`)",
-    )
-    ap.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
-    )
-    return ap
-
-
-def precision_warning(cfg: TrainConfig, has_bf16: bool | None) -> str | None:
-    """A warning when ``bf16`` is on and the CPU has no bfloat16 unit (``has_bf16`` False), else None."""
-    if cfg.bf16 and has_bf16 is False:
-        return (
-            "warning: bf16 = true, but this CPU has no bfloat16 unit (no avx512_bf16 or amx_bf16 "
-            "flag): torch emulates it, and the CNN runs many times slower than in fp32. "
-            "Add --set bf16=false unless you resume a run that used bf16."
-        )
-    return None
-
-
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    try:
-        cfg = load_config(args.config, args.set)
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    from bulletform.machine import cpu_has_bf16
-
-    warning = precision_warning(cfg, cpu_has_bf16())
-    if warning:
-        print(warning, file=sys.stderr)
-    from bulletform.learning.dagger import CHECKPOINT, DaggerTrainer, peak_rss_mb
-
-    resume = args.resume or (args.resume_if_exists and (Path(args.run_dir) / CHECKPOINT).exists())
-    try:
-        trainer = DaggerTrainer(cfg, args.run_dir, resume=resume)
-    except (ValueError, FileNotFoundError, FileExistsError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    t0 = time.time()
-    try:
-        summary = trainer.train()
-    finally:
-        trainer.close()
-    summary["peak_rss_mb"] = peak_rss_mb()
-    summary["wall_s"] = time.time() - t0
-    summary_path = Path(args.run_dir) / "train_summary.json"
-    previous = (
-        json.loads(summary_path.read_text()) if summary_path.exists() else {"invocations": []}
-    )
-    previous["invocations"].append(summary)
-    previous["total_wall_s"] = sum(s["wall_s"] for s in previous["invocations"])
-    previous["config"] = cfg.to_dict()
-    summary_path.write_text(json.dumps(previous, indent=2))
-    print(json.dumps(summary, indent=2))
-    return 130 if summary["interrupted"] else 0
-
+from bulletform.cli.train import *  # noqa: F403
+from bulletform.cli.train import main
 
 if __name__ == "__main__":
     sys.exit(main())

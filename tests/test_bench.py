@@ -5,7 +5,7 @@ import json
 
 import numpy as np
 
-from bulletform import bench
+from bulletform.cli import bench
 
 
 def test_bench_writes_the_issue_keys(tmp_path, capsys):

@@ -5,8 +5,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bulletform.cli.dataset_memory import memory_mb
 from bulletform.learning.dataset import TeamDataset
-from bulletform.learning.dataset_memory import memory_mb
 
 
 def _records(rng, count, n):

@@ -563,8 +563,8 @@ def test_mirror_augment_trains_and_resumes_identically(tmp_path):
 
 
 def test_bf16_on_a_cpu_without_bf16_units_warns():
+    from bulletform.cli.train import precision_warning
     from bulletform.machine import bf16_in_flags
-    from bulletform.train import precision_warning
 
     # /proc/cpuinfo flag lists: an AVX2-only Zen 3, and a Sapphire Rapids with AMX
     assert not bf16_in_flags("fpu sse2 avx avx2 fma".split())

@@ -10,7 +10,6 @@ weights), so a report never mixes two versions of a policy.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -21,6 +20,7 @@ from tqdm import tqdm
 
 from bulletform.constants import DT_S
 from bulletform.machine import cpu_isa, cpu_model
+from bulletform.policy.checkpoint import policy_fingerprint  # noqa: F401  (also re-exported)
 
 PAPER_SIZES = [4, 5, 6, 7, 8, 9]
 
@@ -226,13 +226,6 @@ def check_policies(trials: list[Trial]) -> None:
         pol = load_policy(name)
         if pol.task not in (None, task):
             raise ValueError(f"policy {name!r} was trained for {pol.task!r}, not {task!r}")
-
-
-def policy_fingerprint(name_or_path: str | Path) -> str:
-    """SHA-256 (hex) of a policy's weights file: what a learned trial's row is tied to."""
-    from bulletform.policy.checkpoint import resolve
-
-    return hashlib.sha256(resolve(name_or_path).read_bytes()).hexdigest()
 
 
 def _physics_of(env_kwargs: dict) -> str:

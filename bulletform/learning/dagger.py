@@ -19,7 +19,6 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from bulletform.evaluation.protocol import policy_fingerprint
 from bulletform.evaluation.rollout import run_trial
 from bulletform.learning.collect import (
     HIDDEN_START_TRIES,  # noqa: F401  (re-exported)
@@ -33,6 +32,7 @@ from bulletform.policy.checkpoint import (
     Policy,
     atomic_torch_save,
     load_policy,
+    policy_fingerprint,
     resolve,
     save_policy,
 )

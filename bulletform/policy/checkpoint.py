@@ -8,6 +8,7 @@ An *ensemble* file holds ``"members": [{"config", "state_dict", "metadata"}, ...
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import pickle
@@ -242,6 +243,11 @@ def resolve(name_or_path: str | Path) -> Path:
             f"{', '.join(SHIPPED)}"
         )
     return path
+
+
+def policy_fingerprint(name_or_path: str | Path) -> str:
+    """SHA-256 (hex) of a policy's weights file: what a learned trial's row is tied to."""
+    return hashlib.sha256(resolve(name_or_path).read_bytes()).hexdigest()
 
 
 def load_policy(

@@ -3,7 +3,7 @@ side by side), how far 50 updates of each drift apart (and how far plain fp32 dr
 float64 on the same batches), collection snapshots per second, and a DAgger round's wall time
 with 0, 1 and 2 Ray workers.
 
-``python -m bulletform.bench_training`` prints the section as JSON (``make bench`` stores it
+``python -m bulletform.cli.bench_training`` prints the section as JSON (``make bench`` stores it
 under ``training`` in ``bench/results.json``).
 """
 
@@ -24,7 +24,7 @@ from bulletform.learning.config import load_config
 from bulletform.policy.model import FormationPolicy, PolicyConfig, gso_to_edge_index
 from bulletform.policy.sparse_blocks import SparseTrainingForward
 
-SMOKE = Path(__file__).resolve().parents[1] / "train" / "smoke.toml"
+SMOKE = Path(__file__).resolve().parents[2] / "train" / "smoke.toml"
 
 
 def training_maps(episodes: int = 4, every: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -197,7 +197,9 @@ def bench_round(workers: tuple[int, ...] = (0, 1, 2), seconds: float = 10.0) -> 
 
 
 def main(argv=None) -> dict:
-    ap = argparse.ArgumentParser(prog="python -m bulletform.bench_training", description=__doc__)
+    ap = argparse.ArgumentParser(
+        prog="python -m bulletform.cli.bench_training", description=__doc__
+    )
     ap.add_argument("--updates", type=int, default=50, help="learner updates timed per path")
     ap.add_argument(
         "--quick",

@@ -1,0 +1,539 @@
+"""``python -m bulletform.bench``: performance figures measured side by side in one run (not tests).
+
+Writes ``bench/results.json`` and prints a table: LIDAR maps/s vs the bare full-scan
+``rayTestBatch`` cost, Gabriel-graph time vs N (with brute force where feasible), policy
+inference per robot-step (eager vs fast), closed-loop simulated seconds per wall second, and
+the resident memory of a process whose DAgger data set grows to the paper config's largest.
+Each timing is the median of several repetitions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from bulletform.machine import cpu_isa, cpu_model
+from bulletform.sim.world import physics_signature
+
+
+def _median_time(fn, reps: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts))
+
+
+def _time_calls(obj, name: str) -> list[float]:
+    """Wrap ``obj.name`` (instance only) so it adds its wall time, seconds, to the returned cell."""
+    fn, spent = getattr(obj, name), [0.0]
+
+    def timed(*args, **kwargs):
+        t = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            spent[0] += time.perf_counter() - t
+
+    setattr(obj, name, timed)
+    return spent
+
+
+def bench_lidar(reps: int) -> dict:
+    """LIDAR maps/s in a converged 9-robot scene against the bare full-scan ``rayTestBatch``;
+    ``make bench`` runs ``3 * --reps`` interleaved repetitions (they are short, the machine noisy)."""
+    import pybullet as p
+
+    from bulletform.envs import FormationEnv
+    from bulletform.sim.lidar import MAX_RAYS_PER_BATCH
+
+    env = FormationEnv(num_robots=9)
+    try:
+        _, info = env.reset(seed=0)
+        for _ in range(200):  # a converged 9-robot formation: neighbours 2 m apart
+            _, _, _, _, info = env.step(info["expert_action"])
+        pos, head = env.world.poses()
+        lidar, client = env.lidar, env.world.client
+        rng = np.random.default_rng(0)
+        boxes = env.world.body_boxes()
+        *seg, entry, links = lidar.segments_with_entry(pos, head, boxes)
+        one_box = lidar.segments(pos, head, replace(boxes, part_lo=None, part_hi=None))
+        # what culling without skipping casts: the link-box segments, height-trimmed (noise on)
+        noise = rng.standard_normal((9, lidar.rays_per_scan)) * lidar.config.noise_std_m
+        owner, cast, s0, s1 = lidar.trim_to_kept(*seg, entry, links, noise[seg[0], seg[1]])
+        # a reference: casting exactly the rays whose return is kept (the floor without skipping)
+        a_, b_ = lidar.endpoints(pos, head, owner, cast, s0, s1)
+        ids, frac = lidar._cast(client, a_, b_)
+        z = a_[:, 2] + frac * (b_[:, 2] - a_[:, 2]) + lidar._dir_body[cast, 2] * noise[owner, cast]
+        returns = (ids >= 0) & (ids != env.world.ground) & (z >= lidar.config.ground_filter_m)
+        a_, b_ = a_[returns], b_[returns]
+        # bare full scan: the same 9 x 14400 rays, rayTestBatch only
+        full = lidar.__class__(lidar.config.__class__(culling=False))
+        a, b = full.endpoints(pos, head, *full.segments(pos, head))
+
+        def bare():
+            for k in range(0, len(a), MAX_RAYS_PER_BATCH):
+                p.rayTestBatch(
+                    a[k : k + MAX_RAYS_PER_BATCH],
+                    b[k : k + MAX_RAYS_PER_BATCH],
+                    numThreads=full.config.num_threads,
+                    physicsClientId=client,
+                )
+
+        no_skip = lidar.__class__(replace(lidar.config, skip_redundant=False))
+        lidar = lidar.__class__(replace(lidar.config, skip_redundant=True))  # the default
+
+        def maps_with(lid):
+            return lambda: lid.occupancy_maps(
+                client, pos, head, rng, env.world.ground, env.world.body_boxes()
+            )
+
+        runs = {
+            "skip": maps_with(lidar),
+            "no_skip": maps_with(no_skip),
+            "hits_only": lambda: lidar._cast(client, a_, b_),
+            "bare": bare,
+        }
+        times: dict[str, list[float]] = {k: [] for k in runs}
+        for fn in runs.values():
+            fn()  # warm-up
+        for _ in range(reps):  # interleaved, so that all see the same machine load
+            for name, fn in runs.items():
+                t = time.perf_counter()
+                fn()
+                times[name].append(time.perf_counter() - t)
+        marked = int(maps_with(lidar)().sum())  # one more skipping build, for its counts
+        counts = dict(lidar.last_counts)
+        pipeline, pipeline_no_skip, hits_only, bare_t = (
+            float(np.median(times[k])) for k in ("skip", "no_skip", "hits_only", "bare")
+        )
+        return {
+            "scene": "N = 9 converged triangulation, default VLP-16 (16 x 900 rays)",
+            "maps_per_s": 9 / pipeline,
+            "full_scan_maps_per_s": 9 / bare_t,
+            "speedup_vs_full_scan": bare_t / pipeline,
+            "speedup_without_redundant_skip": bare_t / pipeline_no_skip,
+            "rays_cast_per_step": counts["pass1"] + counts["pass2"],
+            "rays_cast_pass1": counts["pass1"],
+            "rays_cast_pass2": counts["pass2"],
+            "map_cells_marked": marked,
+            "rays_cast_without_redundant_skip": int(len(cast)),
+            "rays_cast_before_height_trim": int(len(seg[1])),
+            "rays_cast_one_box_per_robot": int(len(one_box[1])),
+            "rays_returning_a_robot": int(returns.sum()),
+            "returning_rays_only_ms": 1e3 * hits_only,
+            "speedup_casting_returning_rays_only": bare_t / hits_only,
+            "rays_full_scan": int(len(a)),
+            "full_scan_rays_per_s": len(a) / bare_t,
+        }
+    finally:
+        env.close()
+
+
+def bench_env_step(steps: int) -> dict:
+    """Median wall time of ``env.step`` (LIDAR on, expert actions) and the share spent in ray casting."""
+    from bulletform.envs import FormationEnv
+
+    out = {}
+    for n in (5, 9):
+        env = FormationEnv(num_robots=n)
+        try:
+            _, info = env.reset(seed=0)
+            cast = _time_calls(env.lidar, "_cast")
+            ts = []
+            for _ in range(steps):
+                t = time.perf_counter()
+                _, _, _, _, info = env.step(info["expert_action"])
+                ts.append(time.perf_counter() - t)
+            out[str(n)] = {
+                "median_step_ms": 1e3 * float(np.median(ts)),
+                "ray_cast_share": float(cast[0] / np.sum(ts)),
+            }
+        finally:
+            env.close()
+    return out
+
+
+def bench_gabriel(reps: int) -> dict:
+    from bulletform.graph import (
+        DENSE_MAX_N,
+        gabriel_edges,
+        gabriel_edges_bruteforce,
+        gabriel_edges_delaunay,
+    )
+
+    rng = np.random.default_rng(0)
+    table = {}
+    for n in (10, 30, 100, 300, 1000):
+        pts = rng.uniform(-np.sqrt(n) * 2, np.sqrt(n) * 2, (n, 2))
+        row = {"delaunay_ms": 1e3 * _median_time(lambda: gabriel_edges_delaunay(pts), reps)}
+        if n <= DENSE_MAX_N:  # what gabriel_edges runs for teams this small
+            row["dense_ms"] = 1e3 * _median_time(lambda: gabriel_edges(pts), reps)
+        if n <= 100:
+            row["bruteforce_ms"] = 1e3 * _median_time(lambda: gabriel_edges_bruteforce(pts), 1, 0)
+        table[str(n)] = row
+    return {"n1000_ms": table["1000"]["delaunay_ms"], "ms_vs_n": table}
+
+
+def bench_policy(reps: int) -> dict:
+    import torch
+
+    from bulletform.policy import FormationPolicy
+    from bulletform.policy.fast import FastPolicy
+
+    torch.manual_seed(0)
+    model = FormationPolicy().eval()
+    fast, fast16 = FastPolicy(model), FastPolicy(model, bf16=True)
+    rng = np.random.default_rng(0)
+    out = {
+        "maps": "LIDAR maps and Gabriel graph of a team after 20 expert steps from seed 0",
+        "ms_per_robot_step": {},
+        "fast_ms_per_robot_step": {},
+        "bf16_ms_per_robot_step": {},
+        "random_maps": "uniform 2 % occupied cells (scattered, unlike LIDAR returns)",
+        "random_maps_fast_ms_per_robot_step": {},
+    }
+    for n in (5, 9, 20):
+        scattered = (rng.random((n, 100, 100)) < 0.02).astype(np.uint8)
+        complete = np.ones((n, n), np.float32) - np.eye(n, dtype=np.float32)
+        out["random_maps_fast_ms_per_robot_step"][str(n)] = (
+            1e3 * _median_time(lambda: fast.act(scattered, complete), reps) / n
+        )
+        occ, gso = _team_observation(n)
+        out["ms_per_robot_step"][str(n)] = (
+            1e3 * _median_time(lambda: model.act_batched(occ, gso), reps) / n
+        )
+        out["fast_ms_per_robot_step"][str(n)] = (
+            1e3 * _median_time(lambda: fast.act(occ, gso), reps) / n
+        )
+        out["bf16_ms_per_robot_step"][str(n)] = (
+            1e3 * _median_time(lambda: fast16.act(occ, gso), reps) / n
+        )
+        if n == 9:
+            ref = model.act_batched(occ, gso)
+            out["fast_max_abs_error"] = float(np.abs(fast.act(occ, gso) - ref).max())
+            out["bf16_max_abs_error"] = float(np.abs(fast16.act(occ, gso) - ref).max())
+    out["fast_vs_eager"] = out["ms_per_robot_step"]["9"] / out["fast_ms_per_robot_step"]["9"]
+    out["bf16_vs_eager"] = out["ms_per_robot_step"]["9"] / out["bf16_ms_per_robot_step"]["9"]
+    out["threads"] = torch.get_num_threads()
+    return out
+
+
+def _team_observation(n: int, steps: int = 20) -> tuple[np.ndarray, np.ndarray]:
+    """``occupancy, gso`` of an ``n``-robot team after ``steps`` expert steps from seed 0."""
+    from bulletform.envs import FormationEnv
+
+    env = FormationEnv(num_robots=n)
+    try:
+        obs, info = env.reset(seed=0)
+        for _ in range(steps):
+            obs, _, _, _, info = env.step(info["expert_action"])
+        return obs["occupancy"], obs["gso"]
+    finally:
+        env.close()
+
+
+def bench_closed_loop(steps: int, repeats: int) -> dict:
+    """Simulated seconds per wall second over ``steps`` control steps from the same start, the
+    median of ``repeats`` runs per N and controller (each run in a fresh environment)."""
+    from bulletform.envs import FormationEnv
+    from bulletform.policy.checkpoint import Policy, load_policy
+    from bulletform.policy.model import FormationPolicy
+
+    try:
+        policy = load_policy("triangulation", fast=True)
+        which = "shipped triangulation (fast fp32)"
+    except FileNotFoundError:
+        policy, which = Policy(FormationPolicy(), fast=True), "untrained (no shipped weights)"
+    out = {
+        "policy": which,
+        "repeats": repeats,
+        "sim_s_per_wall_s": {},
+        "expert_sim_s_per_wall_s": {},
+        # the expert runs' time in World.step (pybullet stepSimulation, 6 substeps at 120 Hz) per
+        # control step, and dt / that: the rate the loop would reach if nothing else took time
+        "expert_physics_ms_per_step": {},
+        "expert_physics_bound_sim_s_per_wall_s": {},
+        "runs": {},  # every run's rate, "<key>/<N>" -> list (the machine's noise, in the open)
+    }
+    for n in (5, 9, 20):
+        for key, observe in (("sim_s_per_wall_s", True), ("expert_sim_s_per_wall_s", False)):
+            rates, physics = [], []
+            for _ in range(repeats):
+                env = FormationEnv(num_robots=n, observe=observe)
+                try:
+                    obs, info = env.reset(seed=0)
+                    spent = _time_calls(env.world, "step")
+                    t = time.perf_counter()
+                    for _ in range(steps):
+                        act = policy.act(obs) if observe else info["expert_action"]
+                        obs, _, _, _, info = env.step(act)
+                    rates.append(steps * env.dt / (time.perf_counter() - t))
+                    physics.append(spent[0] / steps)
+                finally:
+                    env.close()
+            out[key][str(n)] = float(np.median(rates))
+            out["runs"][f"{key}/{n}"] = [float(r) for r in rates]
+            if not observe:
+                ms = float(np.median(physics)) * 1e3
+                out["expert_physics_ms_per_step"][str(n)] = ms
+                out["expert_physics_bound_sim_s_per_wall_s"][str(n)] = 1e3 * env.dt / ms
+                out["runs"][f"expert_physics_ms_per_step/{n}"] = [1e3 * s for s in physics]
+    return out
+
+
+def bench_dataset(records: int, batches: int) -> dict:
+    """Memory while a data set grows to ``records`` snapshots, measured in a fresh process
+    (``bulletform.cli.dataset_memory``) so nothing else this benchmark loaded counts."""
+    cmd = [sys.executable, "-m", "bulletform.cli.dataset_memory"]
+    cmd += ["--records", str(records), "--batches", str(batches)]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def bench_training(updates: int = 50, quick: bool = False) -> dict:
+    """Learner updates per second (plain vs fast), their drift, collection rates and a DAgger
+    round with 0-2 Ray workers, in a fresh process (``bulletform.cli.bench_training``)."""
+    cmd = [sys.executable, "-m", "bulletform.cli.bench_training", "--updates", str(updates)]
+    cmd += ["--quick"] if quick else []
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+SECTIONS = ("lidar", "env_step", "gabriel", "policy", "closed_loop", "dataset", "training")
+
+
+def _span(closed_loop: dict, key: str, n: str) -> str:
+    """``lo–hi`` of a closed-loop figure's runs."""
+    runs = closed_loop["runs"][f"{key}/{n}"]
+    return f"{min(runs):.2f}–{max(runs):.2f}"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bulletform.bench", description=__doc__)
+    ap.add_argument("--out", default="bench/results.json")
+    ap.add_argument("--reps", type=int, default=7, help="repetitions per timing (median reported)")
+    ap.add_argument("--steps", type=int, default=200, help="closed-loop steps per N")
+    ap.add_argument(
+        "--loop-repeats", type=int, default=3, help="closed-loop runs per N and controller (median)"
+    )
+    ap.add_argument(
+        "--dataset-records",
+        type=int,
+        default=800_000,
+        help="snapshots the memory benchmark's data set grows to (default: the most "
+        "train/paper.toml can collect, 200 episodes x 200 s / 0.05 s; about 4.8 GB in a temporary folder)",
+    )
+    ap.add_argument(
+        "--dataset-batches", type=int, default=20_000, help="mini-batches read per growth stage"
+    )
+    ap.add_argument(
+        "--training-updates",
+        type=int,
+        default=50,
+        help="learner updates timed per path (and compared) in the training section",
+    )
+    ap.add_argument(
+        "--training-quick",
+        action="store_true",
+        help="a smoke version of the training section (short episodes, no Ray rounds)",
+    )
+    ap.add_argument(
+        "--only",
+        nargs="+",
+        choices=SECTIONS,
+        help="run only these sections and replace them in an existing --out file, each marked "
+        "with the machine it ran on (measured_on); the other sections are kept as they are",
+    )
+    args = ap.parse_args(argv)
+    import pybullet
+    import torch
+
+    machine = {
+        "cpu": cpu_model(),
+        "cpu_isa": cpu_isa(),
+        "cores": os.cpu_count(),
+        "torch": torch.__version__,
+        "pybullet": pybullet.getAPIVersion(),
+        "python": platform.python_version(),
+        "physics": physics_signature(),
+    }
+    out = Path(args.out)
+    if args.only and out.is_file():
+        res = json.loads(out.read_text())
+    else:
+        res = {"machine": machine}
+    sections = {
+        "lidar": lambda: bench_lidar(3 * args.reps),
+        "env_step": lambda: bench_env_step(args.steps),
+        "gabriel": lambda: bench_gabriel(args.reps),
+        "policy": lambda: bench_policy(args.reps),
+        "closed_loop": lambda: bench_closed_loop(args.steps, args.loop_repeats),
+        "dataset": lambda: bench_dataset(args.dataset_records, args.dataset_batches),
+        "training": lambda: bench_training(args.training_updates, args.training_quick),
+    }
+    for name in args.only or SECTIONS:
+        t = time.time()
+        res[name] = sections[name]()
+        if args.only:
+            res[name]["measured_on"] = machine
+        print(f"[{name} done in {time.time() - t:.0f} s]", flush=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=2))
+    rows = []
+    if all(k in res for k in SECTIONS[:-1]):
+        rows += _rows(res)
+    if "training" in res:
+        rows += _training_rows(res["training"])
+    w = max(len(r[0]) for r in rows)
+    for a, b, c in rows:
+        print(f"{a:<{w}}  {b:>16}  {c}")
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+def _training_rows(T: dict) -> list[tuple[str, str, str]]:
+    k = T["updates"]
+    rows = [
+        (
+            "learner updates/s (fast/plain)",
+            f"{T['fast_vs_plain']:.2f}x",
+            f"fast {T['fast_updates_per_s']:.1f}/s, plain {T['plain_updates_per_s']:.1f}/s "
+            f"({T['fast_ms_per_update']:.0f} / {T['plain_ms_per_update']:.0f} ms)",
+        ),
+        (
+            f"  max |ΔW| after {k} updates",
+            f"{T[f'max_weight_diff_{k}_updates']:.1e}",
+            f"tolerance {T[f'weight_tolerance_{k}_updates']:.1e} (plain fp32 vs float64 "
+            f"{T[f'plain_fp32_vs_fp64_max_weight_diff_{k}_updates']:.1e}); first-batch gradients "
+            f"{T['max_grad_diff_rel_first_batch']:.1e} of their largest (tolerance 1e-3)",
+        ),
+        *[
+            (
+                f"collection snapshots/s N={n}",
+                f"{T[f'expert_snapshots_per_s_N{n}']:.0f}",
+                f"expert-driven; learner-driven {T[f'learner_snapshots_per_s_N{n}']:.0f}",
+            )
+            for n in (5, 9)
+        ],
+    ]
+    for k in (0, 1, 2):
+        if f"round_collect_s_K{k}" in T:
+            start = f"; Ray start-up {T[f'ray_start_s_K{k}']:.1f} s" if k else ""
+            rows.append(
+                (
+                    f"4-episode round K={k}",
+                    f"{T[f'round_collect_s_K{k}']:.1f} s",
+                    f"collection wall time{start}",
+                )
+            )
+    return rows
+
+
+def _rows(res: dict) -> list[tuple[str, str, str]]:
+    L, G, P, C = res["lidar"], res["gabriel"], res["policy"], res["closed_loop"]
+    D = res["dataset"]
+    return [
+        (
+            "LIDAR maps/s (N=9)",
+            f"{L['maps_per_s']:.1f}",
+            f"full scan {L['full_scan_maps_per_s']:.1f} maps/s",
+        ),
+        (
+            "LIDAR speedup vs full scan",
+            f"{L['speedup_vs_full_scan']:.1f}x",
+            f"{L['rays_cast_per_step']} of {L['rays_full_scan']} rays",
+        ),
+        (
+            "  without redundant-ray skip",
+            f"{L['speedup_without_redundant_skip']:.1f}x",
+            f"{L['rays_cast_without_redundant_skip']} rays; {L['map_cells_marked']} cells marked",
+        ),
+        (
+            "  casting only returning rays",
+            f"{L['speedup_casting_returning_rays_only']:.1f}x",
+            f"the {L['rays_returning_a_robot']} rays whose robot return is kept",
+        ),
+        *[
+            (
+                f"env.step N={n} (LIDAR on)",
+                f"{r['median_step_ms']:.1f} ms",
+                f"{100 * r['ray_cast_share']:.0f} % in rayTestBatch",
+            )
+            for n, r in res["env_step"].items()
+        ],
+        ("Gabriel graph N=1000", f"{G['n1000_ms']:.1f} ms", ""),
+        *[
+            (
+                f"Gabriel N={n}",
+                f"{r['delaunay_ms']:.2f} ms",
+                ", ".join(
+                    ([f"dense {r['dense_ms']:.2f} ms (default)"] if "dense_ms" in r else [])
+                    + ([f"brute force {r['bruteforce_ms']:.1f} ms"] if "bruteforce_ms" in r else [])
+                ),
+            )
+            for n, r in G["ms_vs_n"].items()
+        ],
+        *[
+            (
+                f"policy ms/robot-step N={n}",
+                f"eager {P['ms_per_robot_step'][n]:.2f}",
+                f"fast {P['fast_ms_per_robot_step'][n]:.2f}, bf16 {P['bf16_ms_per_robot_step'][n]:.2f}"
+                f"; fast on random maps {P['random_maps_fast_ms_per_robot_step'][n]:.2f}",
+            )
+            for n in ("5", "9", "20")
+        ],
+        (
+            "policy fast/eager (N=9)",
+            f"{P['fast_vs_eager']:.2f}x",
+            f"max |Δa| {P['fast_max_abs_error']:.1e}; bf16 {P['bf16_vs_eager']:.2f}x, |Δa| {P['bf16_max_abs_error']:.1e}",
+        ),
+        *[
+            (
+                f"closed loop N={n} sim s / wall s",
+                f"learned {C['sim_s_per_wall_s'][n]:.2f}",
+                f"expert {C['expert_sim_s_per_wall_s'][n]:.2f}; runs {_span(C, 'sim_s_per_wall_s', n)}"
+                f" and {_span(C, 'expert_sim_s_per_wall_s', n)}",
+            )
+            for n in ("5", "9", "20")
+        ],
+        *[
+            (
+                f"  expert physics N={n}",
+                f"{C['expert_physics_ms_per_step'][n]:.2f} ms",
+                f"per control step in stepSimulation; bound "
+                f"{C['expert_physics_bound_sim_s_per_wall_s'][n]:.2f} sim s / wall s",
+            )
+            for n in ("5", "9", "20")
+        ],
+        *[
+            (
+                f"data set {r['records']:,} snapshots",
+                f"peak RSS {r['peak_rss_mb']:.0f} MB",
+                f"anon {r['anon_mb']:.0f} MB, file-backed {r['file_mb']:.0f} MB"
+                + (f"; {r['disk_mb']:.0f} MB on disk" if "disk_mb" in r else ""),
+            )
+            for r in D["stages"]
+        ],
+        (
+            "  same reads by np.memmap",
+            f"+{D['memmap_same_reads_file_mb']:.0f} MB",
+            "file-backed resident memory they leave",
+        ),
+    ]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
