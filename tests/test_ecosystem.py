@@ -44,7 +44,7 @@ def test_edges_read_like_the_array_they_were():
         assert e.shape == want.shape and len(e) == len(want) == info["num_edges"]
         assert np.array_equal(e[:, 0], want[:, 0]) and np.array_equal(np.asarray(e), want)
         assert [tuple(r) for r in e] == [tuple(r) for r in want]
-        assert (e == want).all() and e.astype(np.int32).dtype == np.int32
+        assert e == want and not e == want[:-1] and e.astype(np.int32).dtype == np.int32
     finally:
         env.close()
 

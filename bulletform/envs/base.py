@@ -54,7 +54,7 @@ def sample_start(
 class EdgeList:
     """``info["edges"]``: the Gabriel edges ``(E, 2)`` int (each once, ``i < j``) as an object
     that reads like that array (indexing, ``len``, iteration, ``np.asarray``, ``.shape``,
-    ``.astype`` ...) but is not an ``np.ndarray``: Gymnasium's vector envs stack every ndarray
+    ``.astype`` ...; ``==`` compares the whole list) but is not an ``np.ndarray``: Gymnasium's vector envs stack every ndarray
     entry of ``info`` into one array, which fails when E differs between envs, and keep any other
     object as it is (an object array of these). ``.array`` is the plain array."""
 
@@ -76,8 +76,10 @@ class EdgeList:
     def __iter__(self):
         return iter(self.array)
 
-    def __eq__(self, other):
-        return self.array == np.asarray(other)
+    def __eq__(self, other) -> bool:  # one bool (the same edges), as Gymnasium's checker expects
+        return bool(np.array_equal(self.array, np.asarray(other)))
+
+    __hash__ = None
 
     def __getattr__(self, name):  # shape, dtype, astype, tolist, T, copy ...
         if name == "array":

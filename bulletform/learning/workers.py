@@ -9,6 +9,8 @@ written to the data set.
 
 from __future__ import annotations
 
+import socket
+
 import numpy as np
 import torch
 
@@ -56,6 +58,21 @@ def _ray():
     return ray
 
 
+def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
+    """``RuntimeError`` unless ``host:port`` (or ``ray://host:port``) accepts a TCP connection:
+    ``ray.init`` itself can wait for minutes on an address where no cluster answers."""
+    if address == "auto" or ":" not in address:
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            pass
+    except (OSError, ValueError) as exc:
+        raise RuntimeError(
+            f"could not reach the Ray cluster at ray_address={address!r}: {exc}"
+        ) from exc
+
+
 class RayCollectors:
     """``workers`` Ray actors; ``address`` an existing cluster's (empty: a local Ray)."""
 
@@ -65,6 +82,8 @@ class RayCollectors:
         ray = self.ray = _ray()
         self.started = not ray.is_initialized()
         if self.started:
+            if address:
+                _check_reachable(address)
             try:
                 if address:
                     ray.init(address=address, log_to_driver=False)
