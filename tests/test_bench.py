@@ -4,8 +4,11 @@ nest as exact culling requires (timings are reported by the benchmark, never ass
 import json
 
 import numpy as np
+import pytest
 
 from bulletform.cli import bench
+
+pytestmark = pytest.mark.slow  # simulator runs, training or Ray
 
 
 def test_bench_writes_the_issue_keys(tmp_path, capsys):

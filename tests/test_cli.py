@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from bulletform.cli import COMMANDS, main
 
 
@@ -20,6 +22,7 @@ def test_bulletform_command_lists_and_dispatches(capsys):
     assert "DIR[@CONTROLLER]" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_old_module_paths_still_run():
     for module in ("bulletform.train", "bulletform.evaluate", "bulletform.compare"):
         out = subprocess.run(

@@ -20,6 +20,7 @@ EXPERT_TRIALS = [
 ]
 
 
+@pytest.mark.slow
 def test_results_do_not_depend_on_worker_count(tmp_path):
     one = run_trials(EXPERT_TRIALS, tmp_path / "w1", workers=1)
     two = run_trials(EXPERT_TRIALS, tmp_path / "w2", workers=2)
@@ -27,6 +28,7 @@ def test_results_do_not_depend_on_worker_count(tmp_path):
     assert strip(one) == strip(two)
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_local_results(tmp_path):
     pytest.importorskip("ray")
     local = run_trials(EXPERT_TRIALS, tmp_path / "local", workers=1)
@@ -42,6 +44,7 @@ def test_unknown_backend_is_refused(tmp_path):
         run_trials(EXPERT_TRIALS, tmp_path, workers=1, backend="slurm")
 
 
+@pytest.mark.slow
 def test_resume_keeps_finished_trials(tmp_path):
     out = tmp_path / "r"
     run_trials(EXPERT_TRIALS[:2], out, workers=1)
@@ -52,6 +55,7 @@ def test_resume_keeps_finished_trials(tmp_path):
     assert [json.loads(x)["key"] for x in lines] == [r["key"] for r in rows[:2]]
 
 
+@pytest.mark.slow
 def test_report_and_record_round_trip(tmp_path):
     rows = run_trials(EXPERT_TRIALS, tmp_path, workers=1)
     text = write_summary(rows, tmp_path, "test")
@@ -159,6 +163,7 @@ def test_protocol_sizes():
     assert [(t.num_robots, t.controller, t.seed) for t in gif] == [(5, "triangulation", 1500)]
 
 
+@pytest.mark.slow
 def test_animated_trial_writes_gif_without_changing_results(tmp_path):
     import imageio.v2 as imageio
 
@@ -177,6 +182,7 @@ def test_animated_trial_writes_gif_without_changing_results(tmp_path):
     assert len(frames) == 4  # 40 steps of 0.05 s, a frame every 10 steps
 
 
+@pytest.mark.slow
 def test_resume_reruns_trials_of_changed_weights(tmp_path):
     """A finished learned trial is reused only while its policy file is byte-for-byte the same."""
     path = tmp_path / "tri.pt"
@@ -200,6 +206,7 @@ def test_resume_reruns_trials_of_changed_weights(tmp_path):
     assert len((out / "trials.jsonl").read_text().splitlines()) == 3
 
 
+@pytest.mark.slow
 def test_resume_reruns_trials_of_other_physics(tmp_path, capsys):
     """Rows made on other physics settings or URDFs (or before rows recorded them) run again,
     expert trials included; rows of today's physics are kept."""
@@ -224,6 +231,7 @@ def test_resume_reruns_trials_of_other_physics(tmp_path, capsys):
         assert again == first  # same physics, same trajectory
 
 
+@pytest.mark.slow
 def test_resume_counts_only_trials_whose_latest_row_is_stale(tmp_path, capsys):
     path = tmp_path / "tri.pt"
     torch.manual_seed(0)
@@ -370,6 +378,7 @@ def test_handover_cli_refuses_bad_input(capsys):
     assert "one-off" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_forward_deadband_stops_a_creeping_team(tmp_path, creeping_policy):
     """Closed loop: a network that creeps forward at 3 % of full speed moves the team 1.2 m/s x
     0.03 x 3 s ≈ 0.1 m; with a 5 % forward dead band it stays where it started."""

@@ -45,6 +45,7 @@ def test_task_errors_by_hand():
     assert circle.formation_error(np.vstack([hexagon[:6] * 1.5, [[0, 0]]])) == pytest.approx(0.5)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "task,seed", [("triangulation", 0), ("triangulation", 1), ("line", 0), ("circle", 0)]
 )

@@ -84,6 +84,7 @@ def random_scene(rng, n):
     return np.array(pos), rng.uniform(0, 2 * np.pi, n)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise", [0.0, 0.03])
 def test_culling_equals_full_scan(noise, rng):
     scenes = [random_scene(rng, n) for n in (2, 5, 9)]
@@ -198,6 +199,7 @@ def test_link_boxes_cast_fewer_rays_and_return_the_same_points(rng):
         world.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise", [0.0, 0.03])
 def test_culling_equals_full_scan_with_beacon_landmarks(noise, rng):
     """Beacons (a drum of r = 0.4 m at 0.40-0.80 m) have their own boxes; maps stay exact."""
@@ -309,6 +311,7 @@ def inside_shape(shape, q, tol=1e-12):
     return bool(radial <= radius + tol and abs(r[axis]) <= half + tol)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("landmark", ["robot", "beacon"])
 def test_every_robot_return_lies_inside_its_links_culling_box(landmark, rng):
     """The property culling rests on, checked on the full scan: each ray that hits a robot hits it
@@ -351,6 +354,7 @@ def test_every_robot_return_lies_inside_its_links_culling_box(landmark, rng):
     assert hits > 2000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise,dropout", [(0.0, 0.0), (0.03, 0.0), (0.03, 0.3)])
 def test_height_filter_trim_casts_fewer_rays_and_keeps_the_full_scan(noise, dropout, rng):
     """Downward rays that can only meet a robot below ``ground_filter_m`` (its wheels' feet, at
@@ -471,6 +475,7 @@ def test_rays_through_an_inner_shape_hit_between_entry_and_inner_entry(landmark,
     assert checked > 1000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise,dropout", [(0.0, 0.0), (0.03, 0.0), (0.03, 0.3)])
 def test_redundant_rays_are_skipped_and_maps_equal_the_full_scan(noise, dropout, rng):
     """Skipping rays whose return can only mark marked cells leaves every map equal to the full
@@ -571,6 +576,7 @@ def com_shifted_urdf(tmp_path, body, dx):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("noise", [0.0, 0.03])
 def test_culling_equals_full_scan_with_the_centre_of_mass_elsewhere(
     noise, rng, tmp_path, monkeypatch

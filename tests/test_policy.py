@@ -218,6 +218,7 @@ def test_pool_before_relu_is_bit_identical(rng):
             assert torch.equal(swapped(x, e), plain(x, e))
 
 
+@pytest.mark.slow
 def test_ensemble_acts_with_the_mean_of_its_members(tmp_path, rng):
     from bulletform.policy.checkpoint import read_checkpoint, save_ensemble
 

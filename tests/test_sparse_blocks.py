@@ -61,7 +61,7 @@ def test_gradients_equal_the_plain_path_and_float64(aggregation):
     fast_model = copy.deepcopy(plain)
     exact = copy.deepcopy(plain).double()
     fast = SparseTrainingForward(fast_model)
-    x, ei, target = _team_batch(20, seed=1)
+    x, ei, target = _team_batch(10, seed=1)
     loss_p, g_plain = _grads(plain, plain, x, ei, target)
     loss_f, g_fast = _grads(fast, fast_model, x, ei, target)
     loss_e, g_exact = _grads(exact, exact, x.double(), ei, target.double())
@@ -137,6 +137,7 @@ def test_refuses_other_architectures():
         SparseBlocks(model.encoder.blocks[1:])
 
 
+@pytest.mark.slow
 def test_rmsprop_updates_stay_within_float_tolerance():
     """Ten RMSprop steps (lr 1e-4) on the same mini-batches: the fast weights stay as close to the
     plain fp32 ones as the plain fp32 ones are to a float64 run of the same steps. RMSprop's

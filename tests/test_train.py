@@ -28,6 +28,7 @@ def run(tmp, episodes, resume=False, sets=()):
     train(load_config(SMOKE, [f"episodes={episodes}", "threads=1", *sets]), tmp, resume)
 
 
+@pytest.mark.slow
 def test_smoke_run_writes_checkpoint_policy_and_tensorboard(tmp_path):
     assert main(["--config", SMOKE, "--run-dir", str(tmp_path / "r"), "--set", "threads=1"]) == 0
     r = tmp_path / "r"
@@ -39,6 +40,7 @@ def test_smoke_run_writes_checkpoint_policy_and_tensorboard(tmp_path):
     assert pol.task == "triangulation"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bf16", ["true", "false"])  # false: the learner acts through FastPolicy
 def test_resume_gives_identical_weights(tmp_path, bf16):
     sets = [f"bf16={bf16}"]
@@ -52,6 +54,7 @@ def test_resume_gives_identical_weights(tmp_path, bf16):
         assert torch.equal(a["policy"][k], b["policy"][k]), k
 
 
+@pytest.mark.slow
 def test_fp32_learner_acts_as_the_eager_network(tmp_path):
     from bulletform.policy.fast import FastPolicy
 
@@ -71,6 +74,7 @@ def test_fp32_learner_acts_as_the_eager_network(tmp_path):
         t.close()
 
 
+@pytest.mark.slow
 def test_resume_drops_partial_episode_data(tmp_path):
     run(tmp_path / "r", 2)
     ckpt = torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=True)
@@ -101,6 +105,7 @@ def test_bad_configs_are_named():
         make_config({"eval_handover_s": 40.0, "eval_duration_s": 40.0})  # no time left to hold
 
 
+@pytest.mark.slow
 def test_warm_start_copies_the_init_policy_and_records_it(tmp_path):
     import hashlib
 
@@ -145,6 +150,7 @@ def test_run_dir_and_resume_refusals(tmp_path, capsys):
     assert main(["--config", SMOKE, "--run-dir", str(other)]) == 2
 
 
+@pytest.mark.slow
 def test_resume_accepts_runs_from_before_a_config_key_existed(tmp_path):
     run(tmp_path / "r", 1)
     path = tmp_path / "r" / "checkpoint.pt"
@@ -204,6 +210,7 @@ def test_aggregate_dataset_indexes_the_union_in_order(tmp_path):
         AggregateDataset([(priors[0][0], 9)], parts[2][0])
 
 
+@pytest.mark.slow
 def test_prior_data_joins_the_updates_and_is_recorded(tmp_path, capsys):
     run(tmp_path / "first", 1)
     prior = tmp_path / "first" / "dataset"
@@ -240,6 +247,7 @@ def test_prior_data_joins_the_updates_and_is_recorded(tmp_path, capsys):
     assert any(not torch.equal(a["policy"][k], c["policy"][k]) for k in a["policy"])
 
 
+@pytest.mark.slow
 def test_ship_copies_one_run_and_averages_an_ensemble(tmp_path, monkeypatch, rng):
     import numpy as np
 
@@ -299,6 +307,7 @@ def _hidden_by_hand(info) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(tmp_path):
 
     from bulletform.evaluation.rollout import make_env
@@ -331,6 +340,7 @@ def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(
     assert counts[True] == (in_view, 60 - in_view)
 
 
+@pytest.mark.slow
 def test_hidden_start_share_redraws_starts_until_a_landmark_is_out_of_every_map(tmp_path):
     from bulletform.evaluation.rollout import make_env
     from bulletform.learning.dagger import _episode_seed
@@ -375,6 +385,7 @@ def _blind_by_hand(info) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_blind_start_share_redraws_starts_until_some_robot_sees_no_other(tmp_path):
     from bulletform.evaluation.rollout import make_env
     from bulletform.learning.dagger import _episode_seed
@@ -435,6 +446,7 @@ def test_every_committed_train_config_loads(path):
     load_config(path)  # raises on an unknown key, a wrong type or an impossible value
 
 
+@pytest.mark.slow
 def test_gnn_hops_trains_a_k_hop_policy_that_hears_two_hops_away(tmp_path):
     import numpy as np
 
@@ -465,6 +477,7 @@ def test_gnn_hops_trains_a_k_hop_policy_that_hears_two_hops_away(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
+@pytest.mark.slow
 def test_gnn_aggregation_mean_trains_a_policy_that_averages_its_neighbours(tmp_path):
     import numpy as np
 
@@ -490,6 +503,7 @@ def test_gnn_aggregation_mean_trains_a_policy_that_averages_its_neighbours(tmp_p
     np.testing.assert_allclose(a, b, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_in_training_hold_evaluation_matches_a_direct_hold_trial(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -516,6 +530,7 @@ def test_in_training_hold_evaluation_matches_a_direct_hold_trial(tmp_path):
     assert {"eval/hold_formation_error_N5", "eval/formation_error_N5"} <= set(acc.Tags()["scalars"])
 
 
+@pytest.mark.slow
 def test_mirror_augment_reflects_maps_and_swaps_wheels_as_a_reflected_world_does(tmp_path):
     """``mirrored`` by hand (one cell, one action), and against the environment: a 7-robot scene
     and its reflection (y -> -y, heading -> -heading) give maps and expert labels that the
@@ -551,6 +566,7 @@ def test_mirror_augment_reflects_maps_and_swaps_wheels_as_a_reflected_world_does
     assert np.abs(a[0] - i1["expert_action"]).max() > 0.05  # the swap mattered
 
 
+@pytest.mark.slow
 def test_mirror_augment_trains_and_resumes_identically(tmp_path):
     sets = ["mirror_augment=true"]
     run(tmp_path / "a", 4, sets=sets)
@@ -586,6 +602,7 @@ def test_bf16_on_a_cpu_without_bf16_units_warns():
             assert cpu_has_bf16() is want
 
 
+@pytest.mark.slow
 def test_map_frame_reaches_the_env_and_the_policy_metadata(tmp_path):
     """``map_frame = "world"`` trains on world-aligned maps and the saved policy asks for them;
     the default writes nothing, so earlier policies' ``env_kwargs`` still agree (ensembles)."""
@@ -603,6 +620,7 @@ def test_map_frame_reaches_the_env_and_the_policy_metadata(tmp_path):
         t.close()
 
 
+@pytest.mark.slow
 def test_keep_every_keeps_the_policy_of_those_episodes(tmp_path):
     from bulletform.learning.dagger import kept_policy
 

@@ -9,6 +9,8 @@ import torch
 from bulletform.learning.config import load_config
 from bulletform.learning.dagger import DaggerTrainer
 
+pytestmark = pytest.mark.slow  # simulator runs, training or Ray
+
 SMOKE = "train/smoke.toml"
 ROUND = [
     "episodes_per_round=2",
