@@ -1,8 +1,10 @@
 # bulletform: every target installs into .venv first if needed.
 PY      := .venv/bin/python
-STAMP   := .venv/.installed
 THREADS ?= 2
 EXTRAS  ?= dev,pettingzoo
+comma   := ,
+# one stamp per set of extras, so `make install EXTRAS=...` installs what it is asked for
+STAMP   := .venv/.installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: install test test-fast lint train eval bench clean
 
