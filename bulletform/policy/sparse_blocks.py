@@ -111,7 +111,8 @@ def _conv_bn_relu(block: nn.Sequential, x: _Sparse, training: bool) -> _Sparse:
     # cells whose conv output can differ from the background's: next to a differing input cell
     mask = torch.zeros(b, h, w, dtype=torch.bool)
     mask[x.cells[:, 0], x.cells[:, 1], x.cells[:, 2]] = True
-    cells = torch.nonzero(_dilate(mask))
+    active = _dilate(mask)
+    cells = torch.nonzero(active)
     n = len(cells)
     # conv(bg + delta) = conv(bg) + conv(delta) (zero padding), conv(delta) at ``cells`` only
     padded = torch.zeros(b, h + 2, w + 2, c_in, dtype=x.values.dtype)
@@ -149,9 +150,7 @@ def _conv_bn_relu(block: nn.Sequential, x: _Sparse, training: bool) -> _Sparse:
     pooled_bg = F.max_pool2d(bg_img, 2)[0].permute(1, 2, 0).reshape(-1, c_out)
     index = torch.full((b, h, w), -1, dtype=torch.long)
     index[cells[:, 0], cells[:, 1], cells[:, 2]] = torch.arange(n)
-    mask = torch.zeros(b, h, w, dtype=torch.bool)
-    mask[cells[:, 0], cells[:, 1], cells[:, 2]] = True
-    windows = torch.nonzero(F.max_pool2d(mask[:, None].float(), 2)[:, 0] > 0)
+    windows = torch.nonzero(F.max_pool2d(active[:, None].float(), 2)[:, 0] > 0)
     ys = 2 * windows[:, 1:2] + torch.tensor([[0, 0, 1, 1]])  # the window's cells, row-major
     xs = 2 * windows[:, 2:3] + torch.tensor([[0, 1, 0, 1]])
     src = index[windows[:, 0:1], ys, xs]
