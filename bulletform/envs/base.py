@@ -14,6 +14,7 @@ from bulletform.constants import (
     FOOTPRINT_RADIUS_M,
     MAX_WHEEL_SPEED_MPS,
     MIN_START_SEPARATION_M,
+    START_DENSITY_ROBOTS,
     START_RADIUS_M,
 )
 from bulletform.graph import gabriel_edges
@@ -21,6 +22,19 @@ from bulletform.occupancy import MAP_FRAMES, MAP_SIZE, add_compass, to_world_fra
 from bulletform.sim.lidar import Lidar, LidarConfig
 from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, World
 from bulletform.tasks import Task
+
+
+def start_radius_for(num_robots: int, radius: float = START_RADIUS_M) -> float:
+    """Radius (m) of the random-start disc: ``radius`` (the paper's 5 m) up to
+    ``START_DENSITY_ROBOTS`` (20) robots, above that ``radius * sqrt(N / 20)``, which keeps the
+    density of 20 robots in 5 m."""
+    return radius * float(np.sqrt(max(num_robots, START_DENSITY_ROBOTS) / START_DENSITY_ROBOTS))
+
+
+def max_packable(radius: float, min_sep: float) -> int:
+    """An upper bound on how many points at least ``min_sep`` m apart fit in a disc of ``radius`` m:
+    their disjoint discs of radius ``min_sep / 2`` lie in the disc of radius ``radius + min_sep / 2``."""
+    return int(((2 * radius + min_sep) / min_sep) ** 2)
 
 
 def sample_start(
@@ -31,24 +45,40 @@ def sample_start(
     fixed: np.ndarray | None = None,
     max_tries: int = 100_000,
 ) -> np.ndarray:
-    """``num`` positions uniform in a disc of ``radius`` m, pairwise (and from ``fixed``) at least ``min_sep`` m apart."""
-    placed = [np.asarray(q, dtype=float) for q in (fixed if fixed is not None else [])]
-    out = []
+    """``num`` positions uniform in a disc of ``radius`` m, pairwise (and from ``fixed``) at least ``min_sep`` m apart.
+
+    Rejection sampling, one candidate ``(r, angle)`` draw at a time; a team beyond the packing
+    bound (:func:`max_packable`), or one not placed within ``max_tries`` candidates, raises
+    ``ValueError`` naming N, the radius and the spacing.
+    """
+    fixed = np.zeros((0, 2)) if fixed is None else np.asarray(fixed, dtype=float).reshape(-1, 2)
+    total = num + len(fixed)
+
+    def cannot(why: str) -> ValueError:
+        return ValueError(
+            f"cannot place N = {total} robots ({num} random) {min_sep} m apart in a disc of "
+            f"radius {radius} m: {why}; increase start_radius"
+        )
+
+    if total > max_packable(radius, min_sep):
+        raise cannot(f"at most {max_packable(radius, min_sep)} fit")
+    placed = np.empty((total, 2))
+    placed[: len(fixed)] = fixed
+    count = len(fixed)
+    min_sep2 = min_sep * min_sep
     tries = 0
-    while len(out) < num:
+    while count < total:
         tries += 1
         if tries > max_tries:
-            raise ValueError(
-                f"cannot place {num} robots {min_sep} m apart in a {radius} m disc; "
-                "increase start_radius"
-            )
+            raise cannot(f"no placement found in {max_tries} tries")
         r = radius * np.sqrt(rng.random())
         a = 2 * np.pi * rng.random()
         q = np.array([r * np.cos(a), r * np.sin(a)])
-        if all(np.linalg.norm(q - x) >= min_sep for x in placed):
-            placed.append(q)
-            out.append(q)
-    return np.array(out).reshape(num, 2)
+        d2 = np.sum((placed[:count] - q) ** 2, axis=1)
+        if count == 0 or d2.min() >= min_sep2:
+            placed[count] = q
+            count += 1
+    return placed[len(fixed) :].copy()
 
 
 class EdgeList:
@@ -130,7 +160,7 @@ class FormationEnvBase(gym.Env):
         lidar: LidarConfig | dict | None = None,
         render_mode: str | None = None,
         observe: bool = True,
-        start_radius: float = START_RADIUS_M,
+        start_radius: float | None = None,
         physics_hz: float = PHYSICS_HZ,
         render_size: int = 480,
         landmark_body: str = "robot",
@@ -141,6 +171,8 @@ class FormationEnvBase(gym.Env):
             raise ValueError(f"map_frame must be one of {MAP_FRAMES}, got {map_frame!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if start_radius is None:
+            start_radius = start_radius_for(task.num_mobile)
         if not (dt > 0 and max_wheel_speed > 0 and start_radius > 0):
             raise ValueError("dt, max_wheel_speed and start_radius must be positive")
         self.task = task
@@ -149,7 +181,7 @@ class FormationEnvBase(gym.Env):
         self.dt = dt  # seconds between control steps
         self.max_wheel_speed = max_wheel_speed  # m/s at action 1.0
         self.observe = observe  # False: skip the LIDAR (maps are all zero), e.g. for expert runs
-        self.start_radius = start_radius  # m, radius of the random-start disc
+        self.start_radius = float(start_radius)  # m, radius of the random-start disc
         self.render_mode = render_mode
         self.render_size = render_size  # pixels of the square rgb_array image
         self.lidar = Lidar(LidarConfig.from_any(lidar))
