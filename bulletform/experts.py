@@ -1,4 +1,4 @@
-"""Expert controllers (paper section 3.3.1 and 4.6). Pure numpy; they use true global positions.
+"""Expert controllers (paper section 3.3.1 and 4.6, and the lattice teacher for large teams). Pure numpy; they use true global positions.
 
 Each expert maps ``positions (N, 2)`` m and ``headings (N,)`` rad to normalised wheel speeds
 ``(N, 2)`` in [-1, 1]: a single-integrator law gives v_i (m/s), the look-ahead transform of
@@ -14,6 +14,7 @@ import numpy as np
 from bulletform.constants import D_STAR_M, MAX_WHEEL_SPEED_MPS, WHEEL_SEPARATION_M
 from bulletform.graph import gabriel_edges
 from bulletform.kinematics import lookahead_transform, saturate_wheel_speeds
+from bulletform.lattice import fit_patch, lattice_patch
 
 
 def check_team(positions: np.ndarray, headings: np.ndarray | None = None) -> np.ndarray:
@@ -111,6 +112,69 @@ class TriangulationExpert:
             d = np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1)
             error = float(np.mean(np.abs(d - self.d_star))) / self.d_star
         return distance_gradient_law(p, edges, self.d_star, self.gain(error))
+
+    def __call__(
+        self, positions, headings, landmark_mask=None, error: float | None = None, gabriel=None
+    ) -> np.ndarray:
+        check_team(positions, headings)
+        return to_wheel_action(
+            self.velocity(positions, error, gabriel), headings, self.max_wheel_speed
+        )
+
+
+class LatticeExpert:
+    """Triangulation teacher that does not stall: eq. (7) over the Gabriel graph plus, for each
+    robot, ``K_c lattice_gain (t_i - p_i)`` towards its site ``t_i`` of a triangular-lattice patch
+    of spacing d* fitted to the team (:func:`~bulletform.lattice.fit_patch`); same adaptive gain.
+
+    Why: eq. (7) has stable equilibria that are not triangulations, a robot with five or seven
+    Gabriel neighbours whose spokes and ring edges pull against each other (``docs/experiments.md``,
+    "Why eq. (7) stalls"); on a lattice patch every Gabriel edge is at d*, and the fitted patch
+    is where both terms vanish. The patch's angle is kept from one call to the next (the fit
+    starts from it), so the sites move smoothly; ``reset()`` forgets it.
+    """
+
+    def __init__(
+        self,
+        d_star: float = D_STAR_M,
+        max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
+        gain: GainSchedule | None = None,
+        lattice_gain: float = 1.0,
+    ):
+        if not lattice_gain > 0:
+            raise ValueError(f"lattice_gain must be positive, got {lattice_gain!r}")
+        self.d_star = d_star
+        self.max_wheel_speed = max_wheel_speed
+        self.gain = gain or GainSchedule()
+        self.lattice_gain = lattice_gain
+        self._theta: float | None = None
+        self._patch = np.zeros((0, 2))
+
+    def reset(self) -> None:
+        self.gain.reset()
+        self._theta = None
+
+    def targets(self, positions: np.ndarray) -> np.ndarray:
+        """Each robot's lattice site ``(N, 2)`` m, fitted to ``positions``; updates the kept angle."""
+        p = check_team(positions)
+        if len(self._patch) != len(p):
+            self._patch = lattice_patch(len(p), self.d_star)
+            self._theta = None
+        sites, self._theta = fit_patch(p, self._patch, self._theta)
+        return sites
+
+    def velocity(
+        self, positions: np.ndarray, error: float | None = None, gabriel=None
+    ) -> np.ndarray:
+        """Velocities (N, 2) m/s; ``error`` is E_g/d* (computed here when None); ``gabriel`` reuses edges."""
+        p = check_team(positions)
+        edges = gabriel_edges(p) if gabriel is None else gabriel
+        if error is None:
+            d = np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1)
+            error = float(np.mean(np.abs(d - self.d_star))) / self.d_star
+        k = self.gain(error)
+        pull = self.lattice_gain * k * (self.targets(p) - p)
+        return distance_gradient_law(p, edges, self.d_star, k) + pull
 
     def __call__(
         self, positions, headings, landmark_mask=None, error: float | None = None, gabriel=None

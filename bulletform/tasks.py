@@ -9,7 +9,14 @@ from __future__ import annotations
 import numpy as np
 
 from bulletform.constants import D_STAR_M
-from bulletform.experts import CircleExpert, LineExpert, TriangulationExpert, check_team, line_chain
+from bulletform.experts import (
+    CircleExpert,
+    LatticeExpert,
+    LineExpert,
+    TriangulationExpert,
+    check_team,
+    line_chain,
+)
 from bulletform.graph import gabriel_edges
 
 
@@ -57,16 +64,28 @@ class Task:
         raise NotImplementedError
 
 
+TRIANGULATION_EXPERTS = ("lattice", "paper")
+
+
 class Triangulation(Task):
-    """Every Gabriel-graph edge at ``d_star``."""
+    """Every Gabriel-graph edge at ``d_star``; ``expert`` "lattice" (:class:`LatticeExpert`) or
+    "paper" (eq. (7), :class:`TriangulationExpert`)."""
 
     name = "triangulation"
+
+    def __init__(self, num_mobile: int, d_star: float = D_STAR_M, expert: str = "paper"):
+        if expert not in TRIANGULATION_EXPERTS:
+            raise ValueError(f"expert must be one of {TRIANGULATION_EXPERTS}, got {expert!r}")
+        super().__init__(num_mobile, d_star)
+        self.expert = expert
 
     def target_edges(self, positions, gabriel=None):
         e = gabriel_edges(positions) if gabriel is None else gabriel
         return e, np.full(len(e), self.d_star)
 
     def make_expert(self, max_wheel_speed):
+        if self.expert == "lattice":
+            return LatticeExpert(self.d_star, max_wheel_speed)
         return TriangulationExpert(self.d_star, max_wheel_speed)
 
 

@@ -197,3 +197,68 @@ def test_reflected_world_gives_mirrored_maps_and_expert(env_id):
     finally:
         for e in envs:
             e.close()
+
+
+def test_start_disc_keeps_the_density_of_20_robots_in_5_m():
+    from bulletform.envs.base import start_radius_for
+
+    assert start_radius_for(5) == 5.0 and start_radius_for(20) == 5.0
+    assert start_radius_for(50) == pytest.approx(5.0 * np.sqrt(2.5))  # N / R² as at 20 in 5 m
+    env = FormationEnv(num_robots=50, observe=False)
+    try:
+        _, info = env.reset(seed=3)
+        r = np.linalg.norm(info["positions"], axis=1)
+        assert env.start_radius == pytest.approx(7.9057, abs=1e-4) and r.max() <= 7.9057
+        assert r.max() > 5.0  # the disc is used, not the paper's 5 m
+        d = np.linalg.norm(info["positions"][:, None] - info["positions"][None], axis=-1)
+        assert (d + 10 * np.eye(50)).min() >= 0.65 - 1e-3  # read back from pybullet: mm
+    finally:
+        env.close()
+
+
+def test_start_that_cannot_be_placed_names_n_radius_and_spacing():
+    from bulletform.envs.base import sample_start
+
+    rng = np.random.default_rng(0)
+    # beyond the packing bound ((2 R + s) / s)² = 268: refused before any draw
+    with pytest.raises(ValueError, match=r"N = 300 .*0.65 m apart.*radius 5.0 m"):
+        sample_start(rng, 300, 5.0, 0.65)
+    # within the bound but not placeable by random draws: refused after max_tries, no endless loop
+    with pytest.raises(ValueError, match=r"N = 200 .*radius 5.0 m.*1000 tries"):
+        sample_start(rng, 200, 5.0, 0.65, max_tries=1000)
+
+
+def test_expert_keyword_picks_the_triangulation_teacher():
+    from bulletform.experts import LatticeExpert, TriangulationExpert
+
+    for kwargs, kind in (({}, LatticeExpert), ({"expert": "paper"}, TriangulationExpert)):
+        env = FormationEnv(num_robots=4, observe=False, **kwargs)
+        try:
+            assert type(env.expert) is kind
+        finally:
+            env.close()
+    with pytest.raises(ValueError, match="expert must be one of"):
+        FormationEnv(num_robots=4, expert="eq7")
+
+
+def test_start_sampler_draws_as_a_plain_rejection_loop():
+    """The vectorised sampler takes the same draws as the plain loop (so starts up to N = 20,
+    and every report's, are unchanged): one (r, angle) pair per candidate, kept if it is at
+    least min_sep from every robot placed so far and from the fixed ones."""
+    from bulletform.envs.base import sample_start
+
+    def plain(rng, num, radius, min_sep, fixed):
+        placed, out = [np.asarray(q, dtype=float) for q in fixed], []
+        while len(out) < num:
+            r, a = radius * np.sqrt(rng.random()), 2 * np.pi * rng.random()
+            q = np.array([r * np.cos(a), r * np.sin(a)])
+            if all(np.linalg.norm(q - x) >= min_sep for x in placed):
+                placed.append(q)
+                out.append(q)
+        return np.array(out)
+
+    for n, fixed in ((5, []), (20, []), (5, [[-7.0, 0.0], [7.0, 0.0]]), (6, [[0.0, 0.0]])):
+        for seed in range(25):
+            got = sample_start(np.random.default_rng(seed), n, 5.0, 0.65, np.array(fixed))
+            want = plain(np.random.default_rng(seed), n, 5.0, 0.65, fixed)
+            np.testing.assert_array_equal(got, want)

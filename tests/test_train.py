@@ -639,3 +639,23 @@ def test_keep_every_keeps_the_policy_of_those_episodes(tmp_path):
     ):
         sa, sb = a.model.state_dict(), b.model.state_dict()
         assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_expert_key_picks_the_teacher_and_is_recorded_only_when_not_the_papers():
+    from bulletform.experts import LatticeExpert, TriangulationExpert
+    from bulletform.learning.collect import Collector, env_kwargs_of
+
+    paper = load_config(SMOKE, [])
+    assert paper.expert == "paper" and "expert" not in env_kwargs_of(paper)
+    lattice = load_config(SMOKE, ["expert=lattice"])
+    assert env_kwargs_of(lattice)["expert"] == "lattice"
+    for cfg, kind in ((paper, TriangulationExpert), (lattice, LatticeExpert)):
+        c = Collector(cfg)  # the env default is the lattice: "paper" must be passed through
+        try:
+            assert type(c.env.expert) is kind
+        finally:
+            c.env.close()
+    with pytest.raises(ValueError, match="expert"):
+        load_config(SMOKE, ["expert=lattice", "task=line"])
+    with pytest.raises(ValueError, match="expert"):
+        load_config(SMOKE, ["expert=eq7"])

@@ -59,7 +59,7 @@ def bench_lidar(reps: int) -> dict:
     from bulletform.envs import FormationEnv
     from bulletform.sim.lidar import MAX_RAYS_PER_BATCH
 
-    env = FormationEnv(num_robots=9)
+    env = FormationEnv(num_robots=9, expert="paper")
     try:
         _, info = env.reset(seed=0)
         for _ in range(200):  # a converged 9-robot formation: neighbours 2 m apart
@@ -148,7 +148,7 @@ def bench_env_step(steps: int) -> dict:
 
     out = {}
     for n in (5, 9):
-        env = FormationEnv(num_robots=n)
+        env = FormationEnv(num_robots=n, expert="paper")
         try:
             _, info = env.reset(seed=0)
             cast = _time_calls(env.lidar, "_cast")
@@ -235,7 +235,7 @@ def _team_observation(n: int, steps: int = 20) -> tuple[np.ndarray, np.ndarray]:
     """``occupancy, gso`` of an ``n``-robot team after ``steps`` expert steps from seed 0."""
     from bulletform.envs import FormationEnv
 
-    env = FormationEnv(num_robots=n)
+    env = FormationEnv(num_robots=n, expert="paper")
     try:
         obs, info = env.reset(seed=0)
         for _ in range(steps):
@@ -272,7 +272,7 @@ def bench_closed_loop(steps: int, repeats: int) -> dict:
         for key, observe in (("sim_s_per_wall_s", True), ("expert_sim_s_per_wall_s", False)):
             rates, physics = [], []
             for _ in range(repeats):
-                env = FormationEnv(num_robots=n, observe=observe)
+                env = FormationEnv(num_robots=n, observe=observe, expert="paper")
                 try:
                     obs, info = env.reset(seed=0)
                     spent = _time_calls(env.world, "step")

@@ -6,7 +6,7 @@ import numbers
 
 from bulletform.constants import D_STAR_M
 from bulletform.envs.base import FormationEnvBase
-from bulletform.tasks import Triangulation
+from bulletform.tasks import TRIANGULATION_EXPERTS, Triangulation
 
 
 class FormationEnv(FormationEnvBase):
@@ -34,15 +34,17 @@ class FormationEnv(FormationEnvBase):
     ``| |p_i - p_j| - d* |``, divided by d*).
 
     ## Starting State
-    Positions uniform in a disc of ``start_radius`` m (5 m, the paper's), at least 0.65 m apart;
-    headings uniform in [0, 2π). ``reset(options={"positions": (N, 2), "headings": (N,)})``
+    Positions uniform in a disc of ``start_radius`` m, at least 0.65 m apart: by default 5 m (the
+    paper's) for N <= 20 and 5·√(N/20) m above, which keeps the density of 20 robots in 5 m
+    (``envs.base.start_radius_for``); a team that cannot be placed raises ``ValueError`` naming N,
+    the radius and the spacing. Headings uniform in [0, 2π). ``reset(options={"positions": (N, 2), "headings": (N,)})``
     overrides either.
 
     ## Episode End
     Never terminates; truncation by ``max_episode_steps`` (1200 = 60 s when made with ``gymnasium.make``).
 
     ## Info
-    ``positions (N, 2)`` m, ``headings (N,)`` rad, ``expert_action (N, 2)``, ``formation_error``,
+    ``positions (N, 2)`` m, ``headings (N,)`` rad, ``expert_action (N, 2)`` (the teacher chosen by ``expert``), ``formation_error``,
     ``time`` s, ``landmark_mask (N,)``, ``edges`` (the Gabriel edges, i < j, as an
     :class:`~bulletform.envs.base.EdgeList`: it reads like an ``(E, 2)`` int array, and is not an
     ndarray so that Gymnasium's vector envs, which stack ndarray entries, keep it as an object),
@@ -52,7 +54,7 @@ class FormationEnv(FormationEnvBase):
     ``num_robots`` (5, any integer >= 2), ``d_star`` (2.0 m), ``dt`` (0.05 s), ``max_wheel_speed``
     (1.2 m/s), ``lidar`` (:class:`~bulletform.sim.lidar.LidarConfig` or dict), ``render_mode``
     (None or "rgb_array"), ``observe`` (True; False skips the LIDAR and returns empty maps),
-    ``start_radius`` (5.0 m), ``physics_hz`` (120), ``solver_iterations`` (20, per physics substep),
+    ``start_radius`` (None = 5 m up to 20 robots, 5·√(N/20) m above), ``physics_hz`` (120), ``solver_iterations`` (20, per physics substep),
     ``render_size`` (480 px), ``landmark_body``
     ("robot", the paper's stationary P3-DX; or "beacon", a stationary P3-DX carrying a drum of
     radius 0.4 m at 0.40-0.80 m height that other robots' LIDARs tell apart from a robot — it
@@ -60,8 +62,12 @@ class FormationEnv(FormationEnvBase):
     ``map_frame`` ("body", the paper's egocentric maps; "world", each map turned to world axes
     by its robot's heading, as with a compass: ``occupancy.to_world_frame``; or "compass", the
     egocentric map with a mark on its border towards world +x: ``occupancy.add_compass``).
-    Unknown keywords raise ``TypeError``; an unknown ``landmark_body`` or ``map_frame`` raises
-    ``ValueError``.
+    ``expert`` ("lattice", the default: :class:`~bulletform.experts.LatticeExpert`, eq. (7) plus
+    an attraction to a fitted triangular-lattice patch, which does not stall at any N up to 50;
+    or "paper", eq. (7) alone, :class:`~bulletform.experts.TriangulationExpert`, which stalls in
+    lattice defects from about 12 robots on, ``docs/experiments.md``).
+    Unknown keywords raise ``TypeError``; an unknown ``landmark_body``, ``map_frame`` or
+    ``expert`` raises ``ValueError``.
 
     ## Version History
     * v0: initial version.
@@ -69,6 +75,9 @@ class FormationEnv(FormationEnvBase):
       P3-DX's centre of mass 5 cm behind the axle (was on it, so the robot tipped onto its nose);
       trajectories differ from earlier ones. ``physics_hz=240, solver_iterations=50`` restores
       the former settings, the former URDF is in git history (``urdf/README.md``).
+    * v0, 2026-12-19: ``info["expert_action"]`` comes from the ``expert`` keyword, "lattice" by
+      default (was eq. (7), now ``expert="paper"``); random starts above 20 robots use a disc
+      of 5·√(N/20) m (was 5 m); starts up to 20 robots are unchanged.
     * v0, 2026-12-18: ``info["edges"]`` is an ``EdgeList`` (was an ndarray of varying shape, which
       ``gymnasium.make_vec`` could not stack) and ``info["num_edges"]`` is new; observations
       and dynamics unchanged.
@@ -83,7 +92,9 @@ class FormationEnv(FormationEnvBase):
     >>> env.close()
     """
 
-    def __init__(self, num_robots: int = 5, d_star: float = D_STAR_M, **common):
+    def __init__(
+        self, num_robots: int = 5, d_star: float = D_STAR_M, expert: str = "lattice", **common
+    ):
         if (
             isinstance(num_robots, bool)
             or not isinstance(num_robots, numbers.Integral)
@@ -92,4 +103,6 @@ class FormationEnv(FormationEnvBase):
             raise ValueError(f"num_robots must be an integer >= 2, got {num_robots!r}")
         if not d_star > 0:
             raise ValueError(f"d_star must be positive, got {d_star!r}")
-        super().__init__(Triangulation(int(num_robots), d_star), **common)
+        if expert not in TRIANGULATION_EXPERTS:
+            raise ValueError(f"expert must be one of {TRIANGULATION_EXPERTS}, got {expert!r}")
+        super().__init__(Triangulation(int(num_robots), d_star, expert), **common)

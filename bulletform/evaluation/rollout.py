@@ -33,6 +33,8 @@ def run_trial(
     s, then ``controller`` takes over from the expert's (converged) formation, a test of whether
     the policy *holds* a formation rather than reaches it; adds ``handover_error`` (E_g/d* at the
     hand-over) and ``handover_positions``.
+    The triangulation teacher (expert trials, hand-overs) is eq. (7), ``expert="paper"``, unless
+    ``env_kwargs`` name another (a policy trained on the lattice teacher records it).
     ``render_every > 0`` also returns ``"frames"``: the env's ``rgb_array`` image every that many steps
     (``uint8 (F, 320, 320, 3)``); rendering only reads the simulation, so the metrics are unchanged.
     """
@@ -42,6 +44,8 @@ def run_trial(
     if 0 < duration_s <= handover_s:
         raise ValueError(f"handover_s = {handover_s} s must be before the end ({duration_s} s)")
     kwargs = dict(env_kwargs or {})
+    if task == "triangulation":  # the reports' expert rows and hand-overs are eq. (7)'s unless
+        kwargs.setdefault("expert", "paper")  # a policy records the teacher it learned from
     if render_every:
         kwargs.update(render_mode="rgb_array", render_size=320)
     env = make_env(task, num_robots, observe=not expert, **kwargs)

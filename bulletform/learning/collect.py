@@ -33,6 +33,8 @@ def env_kwargs_of(config: TrainConfig) -> dict:
     kwargs = {"landmark_body": config.landmark_body}
     if config.map_frame != "body":  # written only when set, so earlier policies' kwargs agree
         kwargs["map_frame"] = config.map_frame
+    if config.expert != "paper":  # likewise; the collector passes "paper" itself
+        kwargs["expert"] = config.expert
     return kwargs
 
 
@@ -45,11 +47,12 @@ class Collector:
     def __init__(self, config: TrainConfig):
         self.cfg = config
         self.env_kwargs = env_kwargs_of(config)
+        teacher = {"expert": config.expert} if config.task == "triangulation" else {}
         self.env = make_env(
             config.task,
             config.num_robots if config.task == "triangulation" else None,
             lidar={"noise_std_m": config.lidar_noise_std_m},
-            **self.env_kwargs,
+            **{**teacher, **self.env_kwargs},
         )
         self.n = self.env.num_robots
         self.mobile = ~self.env.landmark_mask

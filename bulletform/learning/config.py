@@ -69,6 +69,10 @@ class TrainConfig:
     the line recipe failed on it, ``reports/line-compass/``) or compass (egocentric, with a mark
     on the border towards world +x that gives the heading; ``occupancy.add_compass``; the shipped
     line policy is trained on it, ``train/quick-line-heading.toml``, ``reports/line-heading-240/``)"""
+    expert: str = "paper"
+    """the triangulation teacher whose labels the learner imitates and that drives β's share:
+    paper (eq. (7), the paper's) or lattice (eq. (7) plus an attraction to a fitted lattice patch,
+    ``experts.LatticeExpert``, which does not stall in large teams); triangulation only"""
     init_policy: str = ""
     """start a new run from these weights (a policy file or shipped name) instead of random ones"""
     prior_data: str = ""
@@ -134,6 +138,8 @@ class TrainConfig:
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),
             "map_frame": self.map_frame in MAP_FRAMES,
+            "expert": self.expert == "paper"
+            or (self.expert == "lattice" and self.task == "triangulation"),
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
             "blind_start_share": 0.0 <= self.blind_start_share
