@@ -102,16 +102,22 @@ class TriangulationExpert:
     def reset(self) -> None:
         self.gain.reset()
 
-    def velocity(
-        self, positions: np.ndarray, error: float | None = None, gabriel=None
-    ) -> np.ndarray:
-        """Eq. (7) velocities (N, 2) m/s; ``error`` is E_g/d* (computed here when None); ``gabriel`` reuses edges."""
+    def _team_edges_gain(self, positions, error, gabriel):
+        """Checked positions, Gabriel edges (``gabriel`` reused) and K_c for E_g/d* ``error``
+        (computed here when None)."""
         p = check_team(positions)
         edges = gabriel_edges(p) if gabriel is None else gabriel
         if error is None:
             d = np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1)
             error = float(np.mean(np.abs(d - self.d_star))) / self.d_star
-        return distance_gradient_law(p, edges, self.d_star, self.gain(error))
+        return p, edges, self.gain(error)
+
+    def velocity(
+        self, positions: np.ndarray, error: float | None = None, gabriel=None
+    ) -> np.ndarray:
+        """Eq. (7) velocities (N, 2) m/s; ``error`` is E_g/d* (computed here when None); ``gabriel`` reuses edges."""
+        p, edges, k = self._team_edges_gain(positions, error, gabriel)
+        return distance_gradient_law(p, edges, self.d_star, k)
 
     def __call__(
         self, positions, headings, landmark_mask=None, error: float | None = None, gabriel=None
@@ -122,7 +128,7 @@ class TriangulationExpert:
         )
 
 
-class LatticeExpert:
+class LatticeExpert(TriangulationExpert):
     """Triangulation teacher that does not stall: eq. (7) over the Gabriel graph plus, for each
     robot, ``K_c lattice_gain (t_i - p_i)`` towards its site ``t_i`` of a triangular-lattice patch
     of spacing d* fitted to the team (:func:`~bulletform.lattice.fit_patch`); same adaptive gain.
@@ -143,15 +149,13 @@ class LatticeExpert:
     ):
         if not lattice_gain > 0:
             raise ValueError(f"lattice_gain must be positive, got {lattice_gain!r}")
-        self.d_star = d_star
-        self.max_wheel_speed = max_wheel_speed
-        self.gain = gain or GainSchedule()
+        super().__init__(d_star, max_wheel_speed, gain)
         self.lattice_gain = lattice_gain
         self._theta: float | None = None
         self._patch = np.zeros((0, 2))
 
     def reset(self) -> None:
-        self.gain.reset()
+        super().reset()
         self._theta = None
 
     def targets(self, positions: np.ndarray) -> np.ndarray:
@@ -167,22 +171,9 @@ class LatticeExpert:
         self, positions: np.ndarray, error: float | None = None, gabriel=None
     ) -> np.ndarray:
         """Velocities (N, 2) m/s; ``error`` is E_g/d* (computed here when None); ``gabriel`` reuses edges."""
-        p = check_team(positions)
-        edges = gabriel_edges(p) if gabriel is None else gabriel
-        if error is None:
-            d = np.linalg.norm(p[edges[:, 0]] - p[edges[:, 1]], axis=1)
-            error = float(np.mean(np.abs(d - self.d_star))) / self.d_star
-        k = self.gain(error)
+        p, edges, k = self._team_edges_gain(positions, error, gabriel)
         pull = self.lattice_gain * k * (self.targets(p) - p)
         return distance_gradient_law(p, edges, self.d_star, k) + pull
-
-    def __call__(
-        self, positions, headings, landmark_mask=None, error: float | None = None, gabriel=None
-    ) -> np.ndarray:
-        check_team(positions, headings)
-        return to_wheel_action(
-            self.velocity(positions, error, gabriel), headings, self.max_wheel_speed
-        )
 
 
 class CircleExpert:
