@@ -442,3 +442,29 @@ def test_report_only_writes_a_partial_report_and_runs_nothing(tmp_path, capsys):
     text = (out / "summary.md").read_text()
     assert "partial: 1 of 2 trials finished" in text
     assert main(["--report-only"]) == 2
+
+
+def test_expert_one_off_picks_the_teacher(tmp_path, capsys):
+    base = ["--controller", "expert", "--num-robots", "4", "--trials", "1", "--duration", "3"]
+    rows = {}
+    for teacher in ("paper", "lattice"):
+        out = tmp_path / teacher
+        assert main([*base, "--expert", teacher, "--workers", "1", "--out", str(out)]) == 0
+        assert f"expert ({teacher})" in capsys.readouterr().out
+        rows[teacher] = json.loads((out / "trials.jsonl").read_text())
+    assert (
+        rows["lattice"]["env_kwargs"] == {"expert": "lattice"}
+        and "expert-lattice" in rows["lattice"]["key"]
+    )
+    assert "env_kwargs" not in rows["paper"] and "expert" not in rows["paper"]["key"].split("|")[-1]
+    # the same start, driven by another law
+    assert rows["paper"]["start_positions"] == rows["lattice"]["start_positions"]
+    assert rows["paper"]["final_positions"] != rows["lattice"]["final_positions"]
+
+
+def test_expert_flag_refused_where_it_means_nothing(capsys):
+    assert main(["--policy", "triangulation", "--trials", "1", "--expert", "lattice"]) == 2
+    assert main(["--controller", "expert", "--task", "line", "--expert", "lattice"]) == 2
+    assert "triangulation expert run" in capsys.readouterr().err
+    assert main(["--config", "evaluate/default.toml", "--expert", "lattice"]) == 2
+    assert "--expert is for a one-off run" in capsys.readouterr().err

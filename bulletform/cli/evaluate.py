@@ -45,6 +45,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="one-off run: which controller",
     )
     ap.add_argument(
+        "--expert",
+        choices=["paper", "lattice"],
+        default="paper",
+        help="one-off expert run, triangulation: the teacher (paper = eq. (7); lattice = eq. (7) "
+        "plus a pull towards a fitted triangular lattice, the env's default expert_action)",
+    )
+    ap.add_argument(
         "--policy", default=None, help="shipped policy name or checkpoint path (implies learned)"
     )
     ap.add_argument("--task", default="triangulation", choices=["triangulation", "line", "circle"])
@@ -114,6 +121,8 @@ def one_off(args, argv: list[str] | None = None) -> int:
         if args.controller == "expert" or (args.controller is None and args.policy is None)
         else (args.policy or args.task)
     )
+    if args.expert != "paper" and (ctrl != "expert" or args.task != "triangulation"):
+        raise ValueError("--expert picks the teacher of a triangulation expert run")
     if args.handover and (ctrl == "expert" or args.handover >= duration):
         raise ValueError("--handover needs a learned policy and must be shorter than --duration")
     if args.forward_deadband:
@@ -132,6 +141,7 @@ def one_off(args, argv: list[str] | None = None) -> int:
             duration,
             handover_s=args.handover,
             forward_deadband=args.forward_deadband or 0.0,
+            expert=args.expert if ctrl == "expert" else "paper",
         )
         for s in range(trials_n)
     ]
@@ -157,7 +167,8 @@ def one_off(args, argv: list[str] | None = None) -> int:
         )
 
     lines.append(
-        f"{args.task}, {ctrl}, N = {rows[0]['num_robots']}, {len(rows)} trials of {duration:.0f} s"
+        f"{args.task}, {ctrl if ctrl != 'expert' else f'expert ({args.expert})'}, "
+        f"N = {rows[0]['num_robots']}, {len(rows)} trials of {duration:.0f} s"
     )
     lines.append(f"  success@5%  = {100 * np.mean([r['success_5'] for r in rows]):.1f} %")
     lines.append(f"  success@10% = {100 * np.mean([r['success_10'] for r in rows]):.1f} %")
@@ -212,6 +223,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.forward_deadband and args.config:
         print("error: --forward-deadband is for a one-off run (no --config)", file=sys.stderr)
+        return 2
+    if args.expert != "paper" and args.config:
+        print("error: --expert is for a one-off run (no --config)", file=sys.stderr)
         return 2
     try:
         if args.config is None:

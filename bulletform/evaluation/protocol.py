@@ -37,11 +37,13 @@ class Trial:
     animate: bool = False  # also render the episode for episode.gif (not part of the key)
     handover_s: float = 0.0  # > 0: the expert drives until then, the policy after (a hold test)
     forward_deadband: float = 0.0  # > 0: the policy's forward dead band (Policy)
+    expert: str = "paper"  # the triangulation teacher of an expert trial (env keyword ``expert``)
 
     @property
     def key(self) -> str:
         key = f"{self.group}|{self.task}|{self.controller}|{self.num_robots}|{self.seed}|{self.duration_s}"
         key += f"|handover{self.handover_s}" if self.handover_s else ""
+        key += f"|expert-{self.expert}" if self.expert != "paper" else ""
         return key + (f"|deadband{self.forward_deadband}" if self.forward_deadband else "")
 
 
@@ -158,6 +160,10 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
                 f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"
             )
     env_kwargs = {} if controller == "expert" else controller.env_kwargs
+    if controller == "expert" and trial.expert != "paper":  # "paper" is run_trial's default
+        if trial.task != "triangulation":
+            raise ValueError(f"expert={trial.expert!r} is a triangulation teacher")
+        env_kwargs = {"expert": trial.expert}
     if env_kwargs:
         extra["env_kwargs"] = env_kwargs
     extra["physics"] = _physics_of(env_kwargs)
