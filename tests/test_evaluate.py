@@ -468,3 +468,71 @@ def test_expert_flag_refused_where_it_means_nothing(capsys):
     assert "triangulation expert run" in capsys.readouterr().err
     assert main(["--config", "evaluate/default.toml", "--expert", "lattice"]) == 2
     assert "--expert is for a one-off run" in capsys.readouterr().err
+
+
+def test_scale_protocol_runs_every_controller_on_the_same_starts(tmp_path, capsys):
+    cfg = tmp_path / "scale.toml"
+    cfg.write_text(
+        'kind = "scale"\ncontrollers = ["expert:paper", "expert:lattice"]\n'
+        "[[blocks]]\nsizes = [3]\ntrials = 2\nduration_s = 3.0\n"
+        "[[blocks]]\nsizes = [4]\ntrials = 1\nduration_s = 2.0\n"
+    )
+    out = tmp_path / "r"
+    assert main(["--config", str(cfg), "--out", str(out), "--workers", "1"]) == 0
+    rows = json.loads((out / "results.json").read_text())
+    assert len(rows) == 2 * 2 + 1 * 2
+    for n, seeds in ((3, [1300, 1301]), (4, [1400])):
+        for teacher in ("paper", "lattice"):
+            got = [r for r in rows if r["num_robots"] == n and r["expert"] == teacher]
+            assert sorted(r["seed"] for r in got) == seeds
+    summary = (out / "summary.md").read_text()
+    assert "| N | expert (paper) | expert (lattice) |" in summary
+    lattice3 = [r for r in rows if r["num_robots"] == 3 and r["expert"] == "lattice"]
+    ok = 100 * np.mean([r["success_10"] for r in lattice3])
+    med = 100 * np.median([r["group_error"] for r in lattice3])
+    assert f"{ok:.0f} % (2), {med:.2f} %" in summary.splitlines()[-1 - 1]  # the N = 3 row
+    assert (out / "scale.png").exists()
+
+
+@pytest.mark.parametrize(
+    "text, named",
+    [
+        ('kind = "scale"\ncontrollers = []\n[[blocks]]\nsizes = [3]\ntrials = 1\n', "controllers"),
+        (
+            'kind = "scale"\ncontrollers = ["expert:x"]\n[[blocks]]\nsizes = [3]\ntrials = 1\n',
+            "expert:x",
+        ),
+        ('kind = "scale"\ncontrollers = ["expert"]\n', "blocks"),
+        ('kind = "scale"\ncontrollers = ["expert"]\nsize = 3\n', "size"),
+        (
+            'kind = "scale"\ncontrollers = ["expert"]\n[[blocks]]\nsizes = [1]\ntrials = 1\n',
+            "sizes",
+        ),
+        (
+            'kind = "scale"\ncontrollers = ["expert"]\n[[blocks]]\nsizes = [3]\ntrials = 0\n',
+            "trials",
+        ),
+        (
+            'kind = "scale"\ncontrollers = ["expert"]\n[[blocks]]\nsizes = [3]\ntrials = 1\n'
+            "[[blocks]]\nsizes = [3]\ntrials = 1\n",
+            "two blocks",
+        ),
+        ('kind = "scales"\n', "kind"),
+    ],
+)
+def test_scale_protocol_bad_input_is_named(tmp_path, capsys, text, named):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(text)
+    assert main(["--config", str(cfg), "--out", str(tmp_path / "r")]) == 2
+    assert named in capsys.readouterr().err
+
+
+def test_committed_scale_protocol_builds():
+    from bulletform.evaluation.protocol import load_protocol
+    from bulletform.evaluation.scale import build_scale_trials
+
+    trials = build_scale_trials(load_protocol("evaluate/scale.toml"))
+    per = {(t.num_robots, t.controller, t.expert) for t in trials}
+    assert len(per) == 11 * 3  # 11 sizes, 3 controllers
+    assert sum(t.num_robots == 50 for t in trials) == 5 * 3
+    assert [t.num_robots for t in trials if t.animate] == [20]

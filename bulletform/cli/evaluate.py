@@ -237,17 +237,44 @@ def main(argv: list[str] | None = None) -> int:
             load_protocol,
             run_trials,
         )
-        from bulletform.evaluation.report import write_figures, write_summary
+        from bulletform.evaluation.report import write_figures as write_paper_figures
+        from bulletform.evaluation.report import write_summary as write_paper_summary
+        from bulletform.evaluation.scale import (
+            build_scale_trials,
+            write_scale_figure,
+            write_scale_summary,
+        )
 
         cfg = load_protocol(args.config)
-        if args.trials is not None:
-            cfg.update(trials=args.trials, scalability_trials=args.trials, shape_trials=args.trials)
-        if args.duration is not None:
-            cfg["duration_s"] = args.duration
-        if args.no_figures:
-            cfg["animation"] = False
-        trials = build_trials(cfg)
+        scale = cfg.get("kind") == "scale"
+        if scale:
+            for block in cfg.get("blocks", []):
+                if args.trials is not None:
+                    block["trials"] = args.trials
+                if args.duration is not None:
+                    block["duration_s"] = args.duration
+            if args.no_figures:
+                cfg.pop("animation_n", None)
+            trials = build_scale_trials(cfg)
+        else:
+            if args.trials is not None:
+                cfg.update(
+                    trials=args.trials, scalability_trials=args.trials, shape_trials=args.trials
+                )
+            if args.duration is not None:
+                cfg["duration_s"] = args.duration
+            if args.no_figures:
+                cfg["animation"] = False
+            trials = build_trials(cfg)
         check_policies(trials)
+
+        def write_summary(rows, out, header):  # the protocol's own report
+            if not scale:
+                return write_paper_summary(rows, out, header)
+            return write_scale_summary(rows, out, header)
+
+        def write_figures(rows, out):
+            return write_scale_figure(rows, out) if scale else write_paper_figures(rows, out)
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
