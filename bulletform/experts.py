@@ -160,7 +160,9 @@ class LatticeExpert(TriangulationExpert):
 
     def targets(self, positions: np.ndarray) -> np.ndarray:
         """Each robot's lattice site ``(N, 2)`` m, fitted to ``positions``; updates the kept angle."""
-        p = check_team(positions)
+        return self._fit(check_team(positions))
+
+    def _fit(self, p: np.ndarray) -> np.ndarray:
         if len(self._patch) != len(p):
             self._patch = lattice_patch(len(p), self.d_star)
             self._theta = None
@@ -172,7 +174,7 @@ class LatticeExpert(TriangulationExpert):
     ) -> np.ndarray:
         """Velocities (N, 2) m/s; ``error`` is E_g/d* (computed here when None); ``gabriel`` reuses edges."""
         p, edges, k = self._team_edges_gain(positions, error, gabriel)
-        pull = self.lattice_gain * k * (self.targets(p) - p)
+        pull = self.lattice_gain * k * (self._fit(p) - p)
         return distance_gradient_law(p, edges, self.d_star, k) + pull
 
 

@@ -6,7 +6,7 @@ import numbers
 
 from bulletform.constants import D_STAR_M
 from bulletform.envs.base import FormationEnvBase
-from bulletform.tasks import TRIANGULATION_EXPERTS, Triangulation
+from bulletform.tasks import Triangulation
 
 
 class FormationEnv(FormationEnvBase):
@@ -103,6 +103,4 @@ class FormationEnv(FormationEnvBase):
             raise ValueError(f"num_robots must be an integer >= 2, got {num_robots!r}")
         if not d_star > 0:
             raise ValueError(f"d_star must be positive, got {d_star!r}")
-        if expert not in TRIANGULATION_EXPERTS:
-            raise ValueError(f"expert must be one of {TRIANGULATION_EXPERTS}, got {expert!r}")
         super().__init__(Triangulation(int(num_robots), d_star, expert), **common)
