@@ -61,3 +61,34 @@ def test_reading_every_record_does_not_map_the_data_set_into_memory(tmp_path):
     grown_mb = memory_mb()["file_mb"] - before
     d.close()
     assert grown_mb < 8, f"file-backed resident memory grew by {grown_mb:.1f} MB"
+
+
+def test_mixed_sizes_read_back_in_the_order_appended_and_truncate_together(tmp_path, rng):
+    from bulletform.learning.dataset import MixedTeamDataset
+
+    sizes = [4, 7, 4, 4, 7, 9, 7]
+    recs = [_records(rng, 1, n)[0] for n in sizes]
+    d = MixedTeamDataset(tmp_path / "d", [9, 4, 7])
+    for r in recs:
+        d.append(*r)
+    assert d.count == 7 and d.team_size(np.arange(7)).tolist() == sizes
+    idx = np.array([6, 0, 5, 3, 0])  # unsorted, repeated, mixed sizes
+    for (maps, gso, act), i in zip(d.get_teams(idx), idx, strict=True):
+        assert maps.shape == (sizes[i], 100, 100)
+        assert np.array_equal(maps, recs[i][0]) and np.array_equal(gso, recs[i][1])
+        assert np.array_equal(act, recs[i][2].astype(np.float32))
+    with pytest.raises(ValueError, match="a team of 5"):
+        d.append(*_records(rng, 1, 5)[0])
+    with pytest.raises(IndexError, match=r"\[0, 7\)"):
+        d.get_teams(np.array([7]))
+    d.truncate(4)  # keeps 4, 7, 4, 4: every size cut at the same moment
+    assert d.count == 4 and [p.count for p in d.parts.values()] == [3, 1, 0]
+    d.append(*recs[5])  # a 9 after the cut is record 4
+    d.close()
+    again = MixedTeamDataset(tmp_path / "d", [4, 7, 9])
+    assert again.team_size(np.arange(5)).tolist() == [4, 7, 4, 4, 9]
+    (m9, _, _), (m7, _, _) = again.get_teams(np.array([4, 1]))
+    assert np.array_equal(m9, recs[5][0]) and np.array_equal(m7, recs[1][0])
+    again.close()
+    with pytest.raises(ValueError, match="another shape"):
+        MixedTeamDataset(tmp_path / "d", [4, 7])

@@ -659,3 +659,49 @@ def test_expert_key_picks_the_teacher_and_is_recorded_only_when_not_the_papers()
         load_config(SMOKE, ["expert=lattice", "task=line"])
     with pytest.raises(ValueError, match="expert"):
         load_config(SMOKE, ["expert=eq7"])
+
+
+def test_team_sizes_take_a_list_or_a_range_and_bad_ones_are_named():
+    assert make_config({"team_sizes": [4, 5, 12]}).team_sizes == (4, 5, 12)
+    assert make_config({"team_sizes": "4-7"}).team_sizes == (4, 5, 6, 7)
+    assert make_config({"team_sizes": "4,9"}).team_sizes == (4, 9)
+    assert load_config(SMOKE, ["team_sizes=[4, 6]"]).team_sizes == (4, 6)
+    assert make_config({}).team_sizes == () and make_config({}).to_dict()["team_sizes"] == []
+    for bad in ([], "", [1, 5], [4, 256], "9-4", "four", [4.5], [True, 5]):
+        with pytest.raises(ValueError, match="team_sizes"):
+            make_config({"team_sizes": bad})
+    with pytest.raises(ValueError, match="team_sizes"):
+        make_config({"task": "line", "team_sizes": [5, 7]})
+    with pytest.raises(ValueError, match="prior_data"):
+        make_config({"team_sizes": [4, 5], "prior_data": "runs/x/dataset"})
+
+
+def test_episode_team_sizes_are_drawn_per_episode_from_the_list():
+    cfg = make_config({"team_sizes": [4, 8, 8, 12], "seed": 3})
+    drawn = [cfg.episode_num_robots(e) for e in range(1, 401)]
+    assert drawn == [cfg.episode_num_robots(e) for e in range(1, 401)]  # a function of (seed, e)
+    counts = {n: drawn.count(n) for n in (4, 8, 12)}
+    assert set(drawn) == {4, 8, 12} and 160 < counts[8] < 240  # repeats weight a size (1/2)
+    assert 60 < counts[4] < 140 and 60 < counts[12] < 140
+    assert make_config({"num_robots": 6}).episode_num_robots(17) == 6
+
+
+@pytest.mark.slow
+def test_mixed_team_sizes_store_each_episodes_size_and_resume_identically(tmp_path):
+    sets = ["team_sizes=[4, 7]", "bf16=false"]
+    run(tmp_path / "straight", 4, sets=sets)
+    run(tmp_path / "split", 2, sets=sets)
+    run(tmp_path / "split", 4, resume=True, sets=sets)
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
+    b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
+    for k in a["policy"]:
+        assert torch.equal(a["policy"][k], b["policy"][k]), k
+    history = json.loads(a["history"])
+    cfg = load_config(SMOKE, sets)
+    assert [h["num_robots"] for h in history] == [cfg.episode_num_robots(e) for e in range(1, 5)]
+    assert {h["num_robots"] for h in history} == {4, 7}  # this seed draws both sizes
+    order = np.fromfile(tmp_path / "straight" / "dataset" / "sizes.bin", np.uint8)
+    expected = np.concatenate([[h["num_robots"]] * h["samples"] for h in history])
+    assert np.array_equal(order, expected) and a["dataset_count"] == len(order)
+    pol = load_policy(tmp_path / "straight" / "policy.pt")
+    assert pol.metadata["trained_num_robots"] == [4, 7]

@@ -20,8 +20,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from bulletform.learning.batch import team_batch
 from bulletform.learning.config import load_config
-from bulletform.policy.model import FormationPolicy, PolicyConfig, gso_to_edge_index
+from bulletform.policy.model import FormationPolicy, PolicyConfig
 from bulletform.policy.sparse_blocks import SparseTrainingForward
 
 SMOKE = Path(__file__).resolve().parents[2] / "train" / "smoke.toml"
@@ -52,12 +53,11 @@ def _batches(maps, gso, act, count: int, teams: int = 4, seed: int = 0) -> list[
     """The trainer's mini-batches: ``teams`` whole-team snapshots (B = 16 of 5 → 4 teams)."""
     rng = np.random.default_rng(seed)
     out = []
-    n = maps.shape[1]
+    mobile = np.ones(maps.shape[1], bool)
     for _ in range(count):
         idx = np.sort(rng.integers(0, len(maps), teams))
-        x = torch.from_numpy(maps[idx].reshape(-1, 1, *maps.shape[2:]).astype(np.float32))
-        ei = torch.cat([gso_to_edge_index(s, b * n) for b, s in enumerate(gso[idx])], dim=1)
-        out.append((x, ei, torch.from_numpy(act[idx].reshape(-1, 2))))
+        b = team_batch(list(zip(maps[idx], gso[idx], act[idx], strict=True)), mobile)
+        out.append((b.maps, b.edge_index, b.target))
     return out
 
 

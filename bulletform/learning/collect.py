@@ -42,28 +42,44 @@ Sink = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
 
 
 class Collector:
-    """The training env of ``config`` and the episodes run in it."""
+    """The training env of ``config`` and the episodes run in it; with ``team_sizes``, one env
+    (pybullet world) per team size, made when an episode first needs it."""
 
     def __init__(self, config: TrainConfig):
         self.cfg = config
         self.env_kwargs = env_kwargs_of(config)
-        teacher = {"expert": config.expert} if config.task == "triangulation" else {}
-        self.env = make_env(
-            config.task,
-            config.num_robots if config.task == "triangulation" else None,
-            lidar={"noise_std_m": config.lidar_noise_std_m},
-            **{**teacher, **self.env_kwargs},
-        )
+        self._envs = {}
+        self.env = self.env_of(config.num_robots)  # the run's primary size (evaluation)
         self.n = self.env.num_robots
         self.mobile = ~self.env.landmark_mask
 
+    def env_of(self, num_robots: int):
+        """The training env with ``num_robots`` robots (triangulation; line and circle: their one)."""
+        cfg = self.cfg
+        key = num_robots if cfg.task == "triangulation" else None
+        if key not in self._envs:
+            teacher = {"expert": cfg.expert} if cfg.task == "triangulation" else {}
+            self._envs[key] = make_env(
+                cfg.task,
+                key,
+                lidar={"noise_std_m": cfg.lidar_noise_std_m},
+                **{**teacher, **self.env_kwargs},
+            )
+        return self._envs[key]
+
     def _landmark_hidden(self, info: dict) -> bool:
         """Some landmark lies in no mobile robot's map square now (its expert label is unobservable)."""
-        return not all(landmarks_in_view(info["positions"], info["headings"], ~self.mobile))
+        landmarks = ~self.mobile  # line and circle: their one team; triangulation: none
+        if not landmarks.any():
+            return False
+        return not all(landmarks_in_view(info["positions"], info["headings"], landmarks))
 
     def _some_robot_blind(self, info: dict) -> bool:
         """Some mobile robot's map square holds no other robot now (its map shows nothing)."""
-        return len(blind_robots(info["positions"], info["headings"], ~self.mobile)) > 0
+        landmarks = (
+            np.zeros(len(info["positions"]), bool) if not (~self.mobile).any() else ~self.mobile
+        )
+        return len(blind_robots(info["positions"], info["headings"], landmarks)) > 0
 
     def start(self, episode: int) -> tuple[dict, dict]:
         """Reset the environment for ``episode``: the random start of its seed, or, for a share
@@ -73,7 +89,8 @@ class Collector:
         leaves some mobile robot's map without any other robot)."""
         cfg = self.cfg
         seed = episode_seed(cfg.seed, episode)
-        obs, info = self.env.reset(seed=seed)
+        env = self.env_of(cfg.episode_num_robots(episode))
+        obs, info = env.reset(seed=seed)
         coin = np.random.default_rng([cfg.seed, episode, 1]).random()
         if coin < cfg.hidden_start_share:
             wanted, what = self._landmark_hidden, "a hidden landmark"
@@ -83,7 +100,7 @@ class Collector:
             return obs, info
         for k in range(HIDDEN_START_TRIES):
             if k:
-                obs, info = self.env.reset(seed=(seed + k * 7_919_111) % (2**31))
+                obs, info = env.reset(seed=(seed + k * 7_919_111) % (2**31))
             if wanted(info):
                 return obs, info
         raise RuntimeError(f"no start with {what} in {HIDDEN_START_TRIES} draws")
@@ -106,9 +123,12 @@ class Collector:
         Returns the episode's statistics (``last_obs``: the final observation)."""
         cfg = self.cfg
         beta = cfg.beta(episode)
+        env = self.env_of(cfg.episode_num_robots(episode))
+        n = env.num_robots
+        mobile = ~env.landmark_mask
         obs, info = self.start(episode)
-        steps = int(round(cfg.max_episode_s / self.env.dt))
-        stride = max(1, int(round(cfg.sample_every_s / self.env.dt)))
+        steps = int(round(cfg.max_episode_s / env.dt))
+        stride = max(1, int(round(cfg.sample_every_s / env.dt)))
         window = deque()
         wsum = 0.0
         samples = 0
@@ -124,15 +144,15 @@ class Collector:
                 else:
                     sink(obs["occupancy"], obs["gso"], expert)
                     samples += 1
-            follow_expert = rng.random(self.n) < beta
+            follow_expert = rng.random(n) < beta
             if not follow_expert.all():
                 action = np.where(
                     follow_expert[:, None], expert, self._learner_actions(model, obs, fast)
                 )
             else:
                 action = expert
-            learner_share.append(1.0 - follow_expert[self.mobile].mean())
-            obs, _, _, _, info = self.env.step(action)
+            learner_share.append(1.0 - follow_expert[mobile].mean())
+            obs, _, _, _, info = env.step(action)
             t, e = info["time"], info["formation_error"]
             window.append((t, e))
             wsum += e
@@ -142,6 +162,7 @@ class Collector:
                 break
         return {
             "beta": beta,
+            "num_robots": n,
             "length_s": t,
             "formation_error": wsum / len(window),
             "samples": samples,
@@ -151,7 +172,8 @@ class Collector:
         }
 
     def close(self) -> None:
-        self.env.close()
+        for env in self._envs.values():
+            env.close()
 
 
 class Snapshots:

@@ -7,8 +7,12 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import get_type_hints
 
+import numpy as np
+
 from bulletform.occupancy import MAP_FRAMES
 from bulletform.policy.aggregation_gnn import AGGREGATIONS
+
+MAX_TEAM_SIZE = 255  # the mixed-size data set keeps each record's team size in one byte
 
 
 @dataclass(frozen=True)
@@ -16,7 +20,13 @@ class TrainConfig:
     task: str = "triangulation"
     """triangulation, line or circle"""
     num_robots: int = 5
-    """team size for triangulation (line and circle have fixed teams of 7)"""
+    """team size for triangulation (line and circle have fixed teams of 7); with ``team_sizes``
+    the size the in-training evaluation runs"""
+    team_sizes: tuple[int, ...] = ()
+    """triangulation team sizes drawn per episode, uniformly from this list (a TOML array such as
+    [4, 5, 8, 12], repeats weight a size) or inclusive range ("4-12"); each mini-batch then mixes
+    whole-team snapshots of different sizes. Empty (the default) = every episode has
+    ``num_robots`` robots, as in the paper"""
     episodes: int = 200
     """E, DAgger episodes (paper: 200)"""
     max_episode_s: float = 200.0
@@ -115,9 +125,15 @@ class TrainConfig:
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
+        object.__setattr__(self, "team_sizes", tuple(self.team_sizes))
         checks = {
             "task": self.task in ("triangulation", "line", "circle"),
             "num_robots": self.num_robots >= 2,
+            "team_sizes": all(
+                isinstance(n, int) and not isinstance(n, bool) and 2 <= n <= MAX_TEAM_SIZE
+                for n in self.team_sizes
+            )
+            and (not self.team_sizes or self.task == "triangulation"),
             "episodes": self.episodes >= 1,
             "max_episode_s": self.max_episode_s > 0,
             "sample_every_s": self.sample_every_s > 0,
@@ -149,12 +165,22 @@ class TrainConfig:
             "episodes_per_round": self.episodes_per_round >= 1,
             "workers": self.workers >= 0,
             "ray_address": not self.ray_address or self.workers > 0,
+            "prior_data": not (self.prior_data and self.team_sizes),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(
                 f"impossible value for {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}"
             )
+
+    def episode_num_robots(self, episode: int) -> int:
+        """The team size of DAgger episode ``episode``: ``num_robots``, or with ``team_sizes`` one
+        of them drawn by a generator of its own, ``(seed, episode, 2)``, so the other draws of
+        the episode (start, β coins, mini-batches) are those of a single-size run."""
+        if not self.team_sizes:
+            return self.num_robots
+        k = np.random.default_rng([self.seed, episode, 2]).integers(len(self.team_sizes))
+        return int(self.team_sizes[k])
 
     def beta(self, episode: int) -> float:
         """Probability of following the expert in episode ``episode`` (1-based), paper sec. 4.4."""
@@ -167,6 +193,7 @@ class TrainConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d.pop("extra")
+        d["team_sizes"] = list(self.team_sizes)
         return d
 
     @classmethod
@@ -187,7 +214,43 @@ class TrainConfig:
         return docs
 
 
+def parse_team_sizes(name: str, value) -> tuple[int, ...]:
+    """``[4, 5, 12]``, ``"4,5,12"`` or the inclusive range ``"4-12"`` → a tuple of team sizes;
+    an empty list, a reversed range or anything else → ``ValueError`` naming ``name``."""
+    if isinstance(value, str):
+        text = value.strip().strip("[]").replace(" ", "")
+        lo, dash, hi = text.partition("-")
+        try:
+            if dash:
+                if int(hi) < int(lo):
+                    raise ValueError
+                value = list(range(int(lo), int(hi) + 1))
+            else:
+                value = [int(v) for v in text.split(",") if v]
+        except ValueError:
+            raise ValueError(
+                f"config key {name!r}: expected a list of team sizes or a range like '4-12', "
+                f"got {value!r}"
+            ) from None
+    if (
+        not isinstance(value, (list, tuple))
+        or not value
+        or any(not isinstance(v, int) or isinstance(v, bool) for v in value)
+    ):
+        raise ValueError(
+            f"config key {name!r}: expected a non-empty list of integer team sizes, got {value!r}"
+        )
+    bad = [v for v in value if not 2 <= v <= MAX_TEAM_SIZE]
+    if bad:
+        raise ValueError(
+            f"config key {name!r}: team sizes must lie in [2, {MAX_TEAM_SIZE}], got {bad}"
+        )
+    return tuple(value)
+
+
 def _coerce(name: str, value, typ):
+    if name == "team_sizes":
+        return parse_team_sizes(name, value)
     if typ is bool:
         if isinstance(value, bool):
             return value

@@ -20,6 +20,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from bulletform.evaluation.rollout import run_trial
+from bulletform.learning.batch import draw_records, mirror_team, team_batch
 from bulletform.learning.collect import (
     HIDDEN_START_TRIES,  # noqa: F401  (re-exported)
     Collector,
@@ -27,7 +28,12 @@ from bulletform.learning.collect import (
     episode_seed,
 )
 from bulletform.learning.config import TrainConfig
-from bulletform.learning.dataset import AggregateDataset, TeamDataset, describe_priors
+from bulletform.learning.dataset import (
+    AggregateDataset,
+    MixedTeamDataset,
+    TeamDataset,
+    describe_priors,
+)
 from bulletform.policy.checkpoint import (
     Policy,
     atomic_torch_save,
@@ -36,7 +42,7 @@ from bulletform.policy.checkpoint import (
     resolve,
     save_policy,
 )
-from bulletform.policy.model import FormationPolicy, PolicyConfig, gso_to_edge_index
+from bulletform.policy.model import FormationPolicy, PolicyConfig
 from bulletform.policy.sparse_blocks import SparseTrainingForward
 
 CHECKPOINT = "checkpoint.pt"
@@ -119,12 +125,16 @@ class DaggerTrainer:
             (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
             if init is not None:
                 (self.run_dir / INIT_POLICY).write_text(json.dumps(init, indent=2))
-        self.data = TeamDataset(self.run_dir / "dataset", self.n, self.env.landmark_mask)
+        if config.team_sizes:  # one data set per size; prior_data is refused by the config
+            self.data = MixedTeamDataset(self.run_dir / "dataset", config.team_sizes)
+        else:
+            self.data = TeamDataset(self.run_dir / "dataset", self.n, self.env.landmark_mask)
         if resume:
             self.data.truncate(self._resume_count)
             path = self.run_dir / PRIOR_DATA
             priors = self._open_priors(json.loads(path.read_text()) if path.is_file() else [])
-        self.D = AggregateDataset(priors, self.data)  # what the updates sample from
+        # what the updates sample from
+        self.D = self.data if config.team_sizes else AggregateDataset(priors, self.data)
         from torch.utils.tensorboard import SummaryWriter
 
         self.writer = SummaryWriter(str(self.run_dir))
@@ -231,7 +241,7 @@ class DaggerTrainer:
 
         return {
             "task": self.cfg.task,
-            "trained_num_robots": self.n,
+            "trained_num_robots": list(self.cfg.team_sizes) or self.n,
             "episodes": self.episode,
             "train_config": self.cfg.to_dict(),
             "code_version": __version__,
@@ -280,26 +290,33 @@ class DaggerTrainer:
             out.append((stats, rng))
         return out
 
+    def _draw_batch(self, rng: np.random.Generator):
+        """One mini-batch's teams, mirrored as ``mirror_augment`` draws, and their mobile masks:
+        ``ceil(B / mobile robots)`` records of a single-size run, or for ``team_sizes`` records
+        drawn until they hold B mobile robots (:func:`~bulletform.learning.batch.draw_records`)."""
+        cfg = self.cfg
+        if cfg.team_sizes:
+            idx = draw_records(rng, self.D.count, self.D.team_size, lambda n: n, cfg.batch_size)
+        else:
+            teams = max(1, math.ceil(cfg.batch_size / int(self.mobile.sum())))
+            idx = np.sort(rng.integers(0, self.D.count, teams))
+        records = self.D.get_teams(idx)
+        if cfg.mirror_augment:
+            flip = rng.random(len(idx)) < 0.5
+            records = [mirror_team(r) if f else r for r, f in zip(records, flip, strict=True)]
+        masks = [np.ones(len(r[0]), bool) if cfg.team_sizes else self.mobile for r in records]
+        return records, masks
+
     def update(self, rng: np.random.Generator) -> float:
         cfg = self.cfg
-        teams = max(1, math.ceil(cfg.batch_size / int(self.mobile.sum())))
         self.model.train()
         losses = []
-        mobile = torch.from_numpy(np.tile(self.mobile, teams))
         for _ in range(cfg.updates_per_episode):
-            idx = np.sort(rng.integers(0, self.D.count, teams))
-            maps, gso, act = self.D.get(idx)
-            if cfg.mirror_augment:
-                maps, act = mirrored(maps, act, rng.random(teams) < 0.5)
-            x = torch.from_numpy(maps.reshape(-1, 1, *maps.shape[2:]).astype(np.float32))
-            edge_index = torch.cat(
-                [gso_to_edge_index(s, b * self.n) for b, s in enumerate(gso)], dim=1
-            )
-            target = torch.from_numpy(act.reshape(-1, 2))
+            batch = team_batch(*self._draw_batch(rng))
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-                pred = self.train_forward(x, edge_index)
+                pred = self.train_forward(batch.maps, batch.edge_index)
             loss = F.mse_loss(
-                pred.float()[mobile], target[mobile]
+                pred.float()[batch.mobile], batch.target[batch.mobile]
             )  # eq. (4) up to the constant 1/2
             self.optim.zero_grad(set_to_none=True)
             loss.backward()
@@ -444,5 +461,6 @@ class DaggerTrainer:
             self.workers = None
         self.writer.close()
         self.data.close()
-        self.D.close()
-        self.env.close()
+        if self.D is not self.data:
+            self.D.close()
+        self.collector.close()

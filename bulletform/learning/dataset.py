@@ -118,6 +118,10 @@ class TeamDataset:
         s = np.unpackbits(gso, axis=1)[:, : self.n * self.n].reshape(len(idx), self.n, self.n)
         return m, s.astype(np.float32), act.reshape(len(idx), self.n, 2)
 
+    def get_teams(self, idx: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Records ``idx`` as a list of ``(maps (N, 100, 100), gso (N, N), actions (N, 2))``."""
+        return list(zip(*self.get(idx), strict=True))
+
     def size_bytes(self) -> int:
         return self.count * (self.map_bytes + self.gso_bytes + self.act_floats * 4)
 
@@ -127,6 +131,114 @@ class TeamDataset:
         for fd in (self._readers or {}).values():
             os.close(fd)
         self._readers = None
+
+
+class MixedTeamDataset:
+    """D for a run whose episodes have different team sizes (``TrainConfig.team_sizes``): one
+    :class:`TeamDataset` per size in ``n<N>/`` and ``sizes.bin``, the team size of every record
+    in the order appended (one byte each), so a record's index is its place in the whole run and
+    ``truncate`` cuts every size at the same moment. Triangulation only (no landmarks)."""
+
+    def __init__(self, root: str | Path, team_sizes: tuple[int, ...] | list[int]):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.sizes = sorted(set(int(n) for n in team_sizes))
+        meta = {"team_sizes": self.sizes, "map_size": MAP_SIZE}
+        meta_path = self.root / "meta.json"
+        if meta_path.exists():
+            old = json.loads(meta_path.read_text())
+            if old != meta:
+                raise ValueError(f"{self.root}: data set of another shape ({old}), expected {meta}")
+        else:
+            meta_path.write_text(json.dumps(meta))
+        self.parts = {
+            n: TeamDataset(self.root / f"n{n}", n, np.zeros(n, dtype=bool)) for n in self.sizes
+        }
+        self._order_path = self.root / "sizes.bin"
+        self.order = np.fromfile(self._order_path, np.uint8) if self._order_path.exists() else None
+        self.order = [] if self.order is None else self.order.tolist()
+        self._order_file = open(self._order_path, "ab")
+        self._local = self._local_indices()
+
+    def _local_indices(self) -> list[int]:
+        """Each record's index within its size's :class:`TeamDataset`."""
+        seen = dict.fromkeys(self.sizes, 0)
+        local = []
+        for n in self.order:
+            local.append(seen[n])
+            seen[n] += 1
+        return local
+
+    @property
+    def count(self) -> int:
+        return len(self.order)
+
+    def append(self, maps: np.ndarray, gso: np.ndarray, actions: np.ndarray) -> None:
+        n = int(np.shape(maps)[0])
+        if n not in self.parts:
+            raise ValueError(f"{self.root}: a team of {n}, not one of {self.sizes}")
+        part = self.parts[n]
+        self._local.append(part.count)
+        part.append(maps, gso, actions)
+        self._order_file.write(bytes([n]))
+        self.order.append(n)
+
+    def flush(self) -> int:
+        for part in self.parts.values():
+            part.flush()
+        self._order_file.flush()
+        os.fsync(self._order_file.fileno())
+        return self.count
+
+    def truncate(self, count: int) -> None:
+        """Drop records beyond ``count`` (each size's tail and the order file's)."""
+        if count > self.count:
+            raise ValueError(
+                f"{self.root}: data set has {self.count} records, checkpoint expects {count}"
+            )
+        self.flush()
+        self.order = self.order[:count]
+        for n, part in self.parts.items():
+            kept = sum(1 for m in self.order if m == n)
+            if part.count < kept:
+                raise ValueError(f"{part.root}: {part.count} records, sizes.bin expects {kept}")
+            part.truncate(kept)
+        self._order_file.close()
+        os.truncate(self._order_path, count)
+        self._order_file = open(self._order_path, "ab")
+        self._local = self._local[:count]
+
+    def team_size(self, idx: np.ndarray) -> np.ndarray:
+        """The team size of each record ``idx``."""
+        return np.asarray(self.order, dtype=np.int64)[np.asarray(idx, dtype=np.int64)]
+
+    def get_teams(self, idx: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Records ``idx``, in the order given, as ``(maps, gso, actions)`` of their own size."""
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        if len(idx) and (idx.min() < 0 or idx.max() >= self.count):
+            raise IndexError(f"{self.root}: record indices must lie in [0, {self.count})")
+        out: list = [None] * len(idx)
+        sizes = self.team_size(idx)
+        local = np.asarray(self._local, dtype=np.int64)[idx]
+        for n in np.unique(sizes):
+            rows = np.flatnonzero(sizes == n)
+            for row, team in zip(rows, self.parts[int(n)].get_teams(local[rows]), strict=True):
+                out[row] = team
+        return out
+
+    def size_bytes(self) -> int:
+        return sum(part.size_bytes() for part in self.parts.values()) + self.count
+
+    # what the trainer asks of D (:class:`AggregateDataset`); a mixed run has no earlier data
+    prior_count = 0
+
+    def describe(self) -> list[dict]:
+        return []
+
+    def close(self) -> None:
+        for part in self.parts.values():
+            part.close()
+        self._order_file.close()
 
 
 def describe_priors(priors: list[tuple[TeamDataset, int]]) -> list[dict]:
@@ -171,6 +283,10 @@ class AggregateDataset:
             for o, g in zip(out, got, strict=True):
                 o[sel] = g
         return tuple(out)
+
+    def get_teams(self, idx: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Records ``idx`` of the union as a list of ``(maps, gso, actions)``."""
+        return list(zip(*self.get(idx), strict=True))
 
     def close(self) -> None:
         for d, _ in self.priors:
