@@ -5,6 +5,8 @@ Subclasses pick the :class:`~bulletform.tasks.Task` (target edges, landmarks, ex
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -18,6 +20,7 @@ from bulletform.constants import (
     START_RADIUS_M,
 )
 from bulletform.graph import gabriel_edges
+from bulletform.impairments import Impairments, ImpairmentState, spurious_maps, stopped
 from bulletform.occupancy import MAP_FRAMES, MAP_SIZE, add_compass, to_world_frame
 from bulletform.sim.lidar import Lidar, LidarConfig
 from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, World
@@ -166,6 +169,7 @@ class FormationEnvBase(gym.Env):
         landmark_body: str = "robot",
         solver_iterations: int = SOLVER_ITERATIONS,
         map_frame: str = "body",
+        impairments: Impairments | dict | None = None,
     ):
         if map_frame not in MAP_FRAMES:
             raise ValueError(f"map_frame must be one of {MAP_FRAMES}, got {map_frame!r}")
@@ -184,7 +188,14 @@ class FormationEnvBase(gym.Env):
         self.start_radius = float(start_radius)  # m, radius of the random-start disc
         self.render_mode = render_mode
         self.render_size = render_size  # pixels of the square rgb_array image
-        self.lidar = Lidar(LidarConfig.from_any(lidar))
+        self.impairments = Impairments.from_any(impairments, task.num_robots)
+        lidar_config = LidarConfig.from_any(lidar)
+        if self.impairments.dead_rings:
+            if lidar_config.dead_rings:
+                raise ValueError("dead_rings given both in lidar and in impairments")
+            lidar_config = replace(lidar_config, dead_rings=self.impairments.dead_rings)
+        self.lidar = Lidar(lidar_config)
+        self._faults: ImpairmentState | None = None  # this episode's, when impairments are on
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
         self.landmark_body = landmark_body  # "robot" (paper) or "beacon" (LIDAR-distinct drum)
@@ -268,13 +279,21 @@ class FormationEnvBase(gym.Env):
         self.world.build(pos, head, self.landmark_mask)
         self.expert.reset()
         self._steps = 0
+        if self.impairments.active:  # a stream of its own: the env's other draws stay as without
+            child = self.np_random.bit_generator.seed_seq.spawn(1)[0]
+            self._faults = ImpairmentState(
+                self.impairments, np.random.default_rng(child), self.num_robots
+            )
         return self._observe()
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         a = self._check_action(action)
-        self.world.set_wheel_speeds(a * self.max_wheel_speed)
+        wheels = a * self.max_wheel_speed
+        if self._faults is not None:
+            wheels = self._faults.wheels(wheels, self._steps * self.dt)
+        self.world.set_wheel_speeds(wheels)
         if self.observe:  # the LIDAR's random draws overlap the physics (same numbers)
             self.lidar.prefetch_draws(self.np_random, self.num_robots)
         self.world.step()
@@ -299,6 +318,8 @@ class FormationEnvBase(gym.Env):
                 self.world.ground,
                 self.world.body_boxes(),
             )
+            if self._faults is not None:
+                maps = self._impaired_maps(maps)
             if self.map_frame == "world":
                 maps = to_world_frame(maps, head)
             elif self.map_frame == "compass":
@@ -316,7 +337,25 @@ class FormationEnvBase(gym.Env):
             "edges": EdgeList(edges),  # (E, 2), see EdgeList
             "num_edges": len(edges),
         }
+        if self.impairments.stops:
+            info["stopped"] = stopped(self.impairments, self.num_robots, info["time"])
         return {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}, info
+
+    def _impaired_maps(self, maps: np.ndarray) -> np.ndarray:
+        """Spurious returns added, then the map delay line (``impairments``)."""
+        imp, lid = self.impairments, self.lidar
+        if imp.spurious_rate > 0:
+            maps = maps | spurious_maps(
+                self._faults.rng,
+                self.num_robots,
+                imp.spurious_rate,
+                lid._dir_body,
+                lid._start,
+                lid._end,
+                lid.config.height_m,
+                lid.config.ground_filter_m,
+            )
+        return self._faults.delayed(maps) if imp.map_latency_steps else maps
 
     def render(self):
         if self.render_mode != "rgb_array":

@@ -66,6 +66,10 @@ class FormationEnv(FormationEnvBase):
     an attraction to a fitted triangular-lattice patch, which does not stall at any N up to 50;
     or "paper", eq. (7) alone, :class:`~bulletform.experts.TriangulationExpert`, which stalls in
     lattice defects from about 12 robots on, ``docs/experiments.md``).
+    ``impairments`` (None; a dict or :class:`~bulletform.impairments.Impairments`): seeded faults
+    drawn from a stream the env derives from its seed (``dead_rings``, ``spurious_rate``,
+    ``map_latency_steps``, ``wheel_noise_std_mps``, ``wheel_bias_std_mps``, ``stops``; with
+    ``stops``, ``info["stopped"] (N,)`` says whose motors are dead); off, the env is as without.
     Unknown keywords raise ``TypeError``; an unknown ``landmark_body``, ``map_frame`` or
     ``expert`` raises ``ValueError``.
 
@@ -78,6 +82,8 @@ class FormationEnv(FormationEnvBase):
     * v0, 2026-12-19: ``info["expert_action"]`` comes from the ``expert`` keyword, "lattice" by
       default (was eq. (7), now ``expert="paper"``); random starts above 20 robots use a disc
       of 5·√(N/20) m (was 5 m); starts up to 20 robots are unchanged.
+    * v0, 2026-12-19: the ``impairments`` keyword (default off: observations and dynamics
+      unchanged).
     * v0, 2026-12-18: ``info["edges"]`` is an ``EdgeList`` (was an ndarray of varying shape, which
       ``gymnasium.make_vec`` could not stack) and ``info["num_edges"]`` is new; observations
       and dynamics unchanged.

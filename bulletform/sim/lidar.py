@@ -43,6 +43,7 @@ class LidarConfig:
     range_m: float = 10.0  # paper: 10 m sensing range
     noise_std_m: float = 0.03  # Gaussian range noise (datasheet accuracy)
     dropout: float = 0.0  # probability that a ray returns nothing
+    dead_rings: tuple[int, ...] = ()  # rings (0 = lowest elevation) that return nothing
     height_m: float = LIDAR_HEIGHT_M  # optical centre above ground
     min_range_m: float = 0.30  # rays start this far out (horizontal), beyond the own footprint
     ground_filter_m: float = 0.05  # returns below this height are ground and removed
@@ -56,6 +57,9 @@ class LidarConfig:
             raise ValueError(f"invalid LIDAR geometry: {self}")
         if self.noise_std_m < 0 or not 0 <= self.dropout < 1:
             raise ValueError(f"noise_std_m must be >= 0 and dropout in [0, 1): {self}")
+        object.__setattr__(self, "dead_rings", tuple(self.dead_rings))
+        if any(not 0 <= r < self.n_rings for r in self.dead_rings):
+            raise ValueError(f"dead_rings must lie in 0..{self.n_rings - 1}: {self.dead_rings}")
 
     @classmethod
     def from_any(cls, value) -> LidarConfig:
@@ -72,7 +76,9 @@ class LidarConfig:
         raise TypeError(f"lidar must be a LidarConfig or dict, got {type(value).__name__}")
 
     def to_dict(self) -> dict:
-        return asdict(self)
+        d = asdict(self)
+        d["dead_rings"] = list(self.dead_rings)
+        return d
 
 
 @dataclass(frozen=True)
@@ -375,8 +381,9 @@ class Lidar:
         worker thread, e.g. while the physics steps; the scan then uses them if ``rng`` has not
         moved since (:class:`~bulletform.sim.draw_ahead.DrawAhead`), so the maps and the random
         stream are the same as without."""
-        if self.config.noise_std_m > 0 or self.config.dropout > 0:
-            self._ahead.start(rng, n, self.config)
+        c = self.config
+        if c.noise_std_m > 0 or c.dropout > 0 or c.dead_rings:
+            self._ahead.start(rng, n, c)
 
     def _draws(self, rng: np.random.Generator, n: int):
         """Range noise ``(n, rays_per_scan)`` m (None when off) and dropout keep mask (None when off),
@@ -390,6 +397,10 @@ class Lidar:
             noise = rng.standard_normal((n, self.rays_per_scan))
             noise *= c.noise_std_m
         keep = rng.random((n, self.rays_per_scan)) >= c.dropout if c.dropout > 0 else None
+        if c.dead_rings:  # not random: the same rays of every robot return nothing
+            keep = np.ones((n, self.rays_per_scan), bool) if keep is None else keep
+            for r in c.dead_rings:
+                keep[:, r * self.n_azimuth : (r + 1) * self.n_azimuth] = False
         return noise, keep
 
     def _returns(self, client, positions, headings, owner, ray, s0, s1, noise, keep, ground_id):

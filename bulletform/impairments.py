@@ -1,0 +1,202 @@
+"""Seeded, replayable impairments of sensing, actuation and robots (``FormationEnv(impairments=)``).
+
+:class:`Impairments` is the validated description (a dict or TOML table maps onto it, every bad
+field named); :class:`ImpairmentState` is one episode's faults, drawn at reset from a generator
+the env derives from its own seeded RNG, so a seed replays the same faults. With every field
+at its default nothing is drawn and the env is today's exactly. The LIDAR's own range noise
+and ray dropout stay in ``lidar={...}``; dead rings and spurious returns are here.
+Pure numpy: the functions below test without a simulator.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import asdict, dataclass, field, fields
+
+import numpy as np
+
+from bulletform.occupancy import occupancy_maps
+
+
+@dataclass(frozen=True)
+class RobotStop:
+    """Robot ``robot``'s motors die at ``at_s`` seconds: it stays where it stops, an obstacle
+    and a member of the team (its Gabriel edges still count in the formation error)."""
+
+    robot: int
+    at_s: float
+
+
+@dataclass(frozen=True)
+class Impairments:
+    """What goes wrong, and how much. Defaults: nothing."""
+
+    dead_rings: tuple[int, ...] = ()
+    """LIDAR rings (0 = lowest elevation … 15) that return nothing, on every robot"""
+    spurious_rate: float = 0.0
+    """probability that a ray returns a false hit at a uniform range along it (per ray, per scan)"""
+    map_latency_steps: int = 0
+    """the map a robot acts on is this many control steps old (the first map repeats at start)"""
+    wheel_noise_std_mps: float = 0.0
+    """Gaussian noise added to every commanded wheel speed, each step, m/s"""
+    wheel_bias_std_mps: float = 0.0
+    """a constant offset per robot and wheel, drawn at reset, Gaussian with this spread, m/s"""
+    stops: tuple[RobotStop, ...] = field(default=())
+    """robots whose motors die, and when (``[{robot = 2, at_s = 30.0}]`` in TOML)"""
+
+    @classmethod
+    def from_any(cls, value, num_robots: int | None = None, duration_s: float | None = None):
+        """None, an :class:`Impairments` or a dict of its fields → checked :class:`Impairments`;
+        ``num_robots`` and ``duration_s`` (when known) bound robot indices and stop times."""
+        if value is None:
+            out = cls()
+        elif isinstance(value, cls):
+            out = value
+        elif isinstance(value, dict):
+            names = {f.name for f in fields(cls)}
+            unknown = sorted(set(value) - names)
+            if unknown:
+                raise ValueError(f"unknown impairment(s): {unknown}; known: {sorted(names)}")
+            kw = dict(value)
+            if "dead_rings" in kw:
+                kw["dead_rings"] = _int_tuple("dead_rings", kw["dead_rings"])
+            if "stops" in kw:
+                kw["stops"] = tuple(_stop(k, s) for k, s in enumerate(kw["stops"]))
+            out = cls(**kw)
+        else:
+            raise TypeError(
+                f"impairments must be a dict or Impairments, got {type(value).__name__}"
+            )
+        out.check(num_robots, duration_s)
+        return out
+
+    def check(self, num_robots: int | None = None, duration_s: float | None = None) -> None:
+        """Raise ``ValueError`` naming the first field whose value is impossible."""
+        nonneg = ("wheel_noise_std_mps", "wheel_bias_std_mps")
+        for name in nonneg:
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and v >= 0):
+                raise ValueError(f"impairments.{name} must be a number >= 0, got {v!r}")
+        p = self.spurious_rate
+        if not (isinstance(p, (int, float)) and not isinstance(p, bool) and 0 <= p <= 1):
+            raise ValueError(f"impairments.spurious_rate must lie in [0, 1], got {p!r}")
+        k = self.map_latency_steps
+        if not (isinstance(k, int) and not isinstance(k, bool) and k >= 0):
+            raise ValueError(f"impairments.map_latency_steps must be an integer >= 0, got {k!r}")
+        if any(not 0 <= r < 16 for r in self.dead_rings):
+            raise ValueError(f"impairments.dead_rings must lie in 0..15, got {self.dead_rings}")
+        for s in self.stops:
+            if num_robots is not None and not 0 <= s.robot < num_robots:
+                raise ValueError(
+                    f"impairments.stops: robot {s.robot} out of range for {num_robots} robots"
+                )
+            if s.at_s < 0 or (duration_s is not None and s.at_s > duration_s):
+                raise ValueError(
+                    f"impairments.stops: robot {s.robot} stops at {s.at_s} s, outside the "
+                    f"episode [0, {duration_s}] s"
+                )
+
+    @property
+    def active(self) -> bool:
+        return self != Impairments()
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["dead_rings"] = list(self.dead_rings)
+        d["stops"] = [asdict(s) for s in self.stops]
+        return d
+
+
+def _int_tuple(name: str, value) -> tuple[int, ...]:
+    if not isinstance(value, (list, tuple)) or any(
+        not isinstance(v, int) or isinstance(v, bool) for v in value
+    ):
+        raise ValueError(f"impairments.{name} must be a list of integers, got {value!r}")
+    return tuple(value)
+
+
+def _stop(k: int, s) -> RobotStop:
+    if isinstance(s, RobotStop):
+        return s
+    if not isinstance(s, dict) or set(s) != {"robot", "at_s"}:
+        raise ValueError(f"impairments.stops[{k}] must be {{robot = i, at_s = t}}, got {s!r}")
+    robot, at_s = s["robot"], s["at_s"]
+    if not isinstance(robot, int) or isinstance(robot, bool):
+        raise ValueError(f"impairments.stops[{k}].robot must be an integer, got {robot!r}")
+    if not isinstance(at_s, (int, float)) or isinstance(at_s, bool):
+        raise ValueError(f"impairments.stops[{k}].at_s must be a number, got {at_s!r}")
+    return RobotStop(robot, float(at_s))
+
+
+class ImpairmentState:
+    """One episode's faults: the wheel biases drawn at reset, the noise stream, the map delay line."""
+
+    def __init__(self, imp: Impairments, rng: np.random.Generator, num_robots: int):
+        self.imp = imp
+        self.rng = rng
+        self.bias_mps = (
+            rng.normal(0.0, imp.wheel_bias_std_mps, (num_robots, 2))
+            if imp.wheel_bias_std_mps > 0
+            else np.zeros((num_robots, 2))
+        )
+        self._maps: deque = deque(maxlen=imp.map_latency_steps + 1)
+
+    def wheels(self, wheel_mps: np.ndarray, time_s: float) -> np.ndarray:
+        """The wheel speeds the motors realise, m/s ``(N, 2)``, for commands ``wheel_mps`` at
+        ``time_s`` (the time the step starts): bias and noise added, stopped robots at 0."""
+        return actuate(wheel_mps, self.bias_mps, self.imp, self.rng, time_s)
+
+    def delayed(self, maps: np.ndarray) -> np.ndarray:
+        """The maps the robots act on now, given this step's fresh ``maps``."""
+        if not self._maps:  # at reset: the first map stands for the ones before it
+            self._maps.extend([maps] * (self.imp.map_latency_steps + 1))
+        else:
+            self._maps.append(maps)
+        return self._maps[0]
+
+
+def stopped(imp: Impairments, num_robots: int, time_s: float) -> np.ndarray:
+    """``bool (N,)``: robots whose motors are dead at ``time_s``."""
+    out = np.zeros(num_robots, bool)
+    for s in imp.stops:
+        if time_s >= s.at_s - 1e-9:
+            out[s.robot] = True
+    return out
+
+
+def actuate(
+    wheel_mps: np.ndarray,
+    bias_mps: np.ndarray,
+    imp: Impairments,
+    rng: np.random.Generator,
+    time_s: float,
+) -> np.ndarray:
+    """Commanded ``(N, 2)`` wheel speeds + per-robot bias + fresh Gaussian noise (drawn only when
+    its σ > 0); robots stopped by ``time_s`` get 0. m/s throughout."""
+    out = np.asarray(wheel_mps, dtype=float) + bias_mps
+    if imp.wheel_noise_std_mps > 0:
+        out = out + rng.normal(0.0, imp.wheel_noise_std_mps, out.shape)
+    out[stopped(imp, len(out), time_s)] = 0.0
+    return out
+
+
+def spurious_maps(
+    rng: np.random.Generator,
+    num_robots: int,
+    rate: float,
+    directions: np.ndarray,
+    start_m: np.ndarray,
+    end_m: np.ndarray,
+    height_m: float,
+    ground_filter_m: float,
+) -> np.ndarray:
+    """``uint8 (N, 100, 100)`` cells marked by false returns: each of the ``R`` rays
+    (body-frame unit ``directions (R, 3)``, cast from ``start_m`` to ``end_m`` along them) of
+    each robot returns, with probability ``rate``, a hit at a uniform range along it; hits
+    below ``ground_filter_m`` are removed as the real ones are."""
+    hits = rng.random((num_robots, len(directions))) < rate
+    owner, ray = np.nonzero(hits)
+    r = start_m[ray] + rng.random(len(ray)) * (end_m[ray] - start_m[ray])
+    pts = directions[ray] * r[:, None]
+    keep = pts[:, 2] + height_m >= ground_filter_m
+    return occupancy_maps(pts[keep, :2], owner[keep], num_robots)

@@ -1,0 +1,162 @@
+"""Impairments: named errors, faults by hand, and an env that is today's when they are off."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import bulletform  # noqa: F401  (registers the env ids)
+from bulletform.impairments import (
+    Impairments,
+    ImpairmentState,
+    RobotStop,
+    actuate,
+    spurious_maps,
+    stopped,
+)
+from bulletform.sim.lidar import LidarConfig
+from tests.test_lidar import NOISELESS, scan_maps
+
+
+@pytest.mark.parametrize(
+    "bad, field",
+    [
+        ({"spurious_rate": 1.5}, "spurious_rate"),
+        ({"spurious_rate": -0.1}, "spurious_rate"),
+        ({"wheel_noise_std_mps": -0.01}, "wheel_noise_std_mps"),
+        ({"wheel_bias_std_mps": "big"}, "wheel_bias_std_mps"),
+        ({"map_latency_steps": -1}, "map_latency_steps"),
+        ({"map_latency_steps": 1.5}, "map_latency_steps"),
+        ({"dead_rings": [16]}, "dead_rings"),
+        ({"dead_rings": "all"}, "dead_rings"),
+        ({"stops": [{"robot": 5, "at_s": 1.0}]}, "robot 5 out of range"),
+        ({"stops": [{"robot": 1, "at_s": 90.0}]}, "outside the episode"),
+        ({"stops": [{"robot": 1}]}, r"stops\[0\]"),
+        ({"lidar_sigma": 0.1}, "unknown impairment"),
+    ],
+)
+def test_bad_impairments_name_the_field(bad, field):
+    with pytest.raises(ValueError, match=field):
+        Impairments.from_any(bad, num_robots=5, duration_s=60.0)
+
+
+def test_off_means_nothing_and_dicts_round_trip():
+    assert not Impairments.from_any(None).active and not Impairments.from_any({}).active
+    imp = Impairments.from_any({"dead_rings": [0, 3], "stops": [{"robot": 2, "at_s": 30}]})
+    assert imp.active and imp.stops == (RobotStop(2, 30.0),)
+    assert Impairments.from_any(imp.to_dict()) == imp
+
+
+def test_actuation_adds_bias_and_noise_and_stops_robots_by_hand():
+    imp = Impairments(wheel_noise_std_mps=0.1, stops=(RobotStop(1, 2.0),))
+    cmd = np.full((3, 2), 0.5)
+    bias = np.array([[0.01, -0.02], [0.0, 0.0], [0.03, 0.0]])
+    before = actuate(cmd, bias, Impairments(stops=imp.stops), np.random.default_rng(0), 1.99)
+    assert np.array_equal(before, cmd + bias)  # no noise asked, none drawn; robot 1 not yet stopped
+    after = actuate(cmd, bias, imp, np.random.default_rng(0), 2.0)
+    assert np.array_equal(after[1], [0.0, 0.0]) and stopped(imp, 3, 2.0).tolist() == [0, 1, 0]
+    noise = np.random.default_rng(0).normal(0.0, 0.1, (3, 2))  # the same stream, by hand
+    np.testing.assert_allclose(after[[0, 2]], (cmd + bias + noise)[[0, 2]])
+    many = actuate(np.zeros((20000, 2)), 0.0, imp, np.random.default_rng(1), 0.0)
+    assert abs(many.std() - 0.1) < 0.003 and abs(many.mean()) < 0.003
+
+
+def test_wheel_biases_are_drawn_once_per_episode_with_their_spread():
+    state = ImpairmentState(Impairments(wheel_bias_std_mps=0.05), np.random.default_rng(2), 4000)
+    assert abs(state.bias_mps.std() - 0.05) < 0.002
+    w1 = state.wheels(np.zeros((4000, 2)), 0.0)
+    assert np.array_equal(w1, state.wheels(np.zeros((4000, 2)), 5.0))  # constant: no noise
+
+
+def test_map_latency_hands_out_the_map_k_steps_old():
+    state = ImpairmentState(Impairments(map_latency_steps=2), np.random.default_rng(0), 1)
+    maps = [np.full((1, 2, 2), k, np.uint8) for k in range(6)]
+    got = [int(state.delayed(m)[0, 0, 0]) for m in maps]
+    assert got == [0, 0, 0, 1, 2, 3]  # the first map stands for the two before it
+
+
+def test_spurious_returns_fall_uniformly_along_the_ray():
+    """One horizontal ray along +x from 0.3 m to 10 m, rate 1: the hit is uniform in range, so
+    it lies in the 5 m half-width map with probability 4.7 / 9.7, in row floor(r / 0.1) + 50."""
+    n = 20000
+    maps = spurious_maps(
+        np.random.default_rng(0),
+        n,
+        1.0,
+        np.array([[1.0, 0.0, 0.0]]),
+        np.array([0.3]),
+        np.array([10.0]),
+        0.5,
+        0.05,
+    )
+    marked = maps.reshape(n, -1).sum(1)
+    assert set(marked.tolist()) <= {0, 1}
+    assert abs(marked.mean() - 4.7 / 9.7) < 0.015
+    rows = np.nonzero(maps)[1]
+    assert rows.min() == 53 and rows.max() == 99 and np.all(np.nonzero(maps)[2] == 50)
+    counts = np.bincount(rows - 53)  # 47 rows of 10 cm: uniform
+    assert counts[1:-1].min() > 0.7 * counts.mean() and counts.max() < 1.3 * counts.mean()
+    low = spurious_maps(  # a ray pointing down, hitting only below the ground filter
+        np.random.default_rng(0),
+        10,
+        1.0,
+        np.array([[0.0, 0.0, -1.0]]),
+        np.array([0.6]),
+        np.array([0.9]),
+        0.5,
+        0.05,
+    )
+    assert low.sum() == 0
+
+
+def test_dead_rings_remove_exactly_their_rays():
+    """Maps with rings A dead OR maps with the other rings dead = the full scan (each ray is in
+    one of the two groups, and a map is the OR of its rays' cells)."""
+    pos = [[0, 0], [1.5, 0.3], [-1.0, 1.2], [0.4, -2.0]]
+    head = [0.3, 2.0, -1.0, 0.5]
+    full = scan_maps(pos, head, **NOISELESS)
+    a = scan_maps(pos, head, dead_rings=tuple(range(0, 16, 2)), **NOISELESS)
+    b = scan_maps(pos, head, dead_rings=tuple(range(1, 16, 2)), **NOISELESS)
+    assert full.sum() > 50 and 0 < a.sum() < full.sum() and 0 < b.sum() < full.sum()
+    assert np.array_equal(a | b, full)
+    assert scan_maps(pos, head, dead_rings=tuple(range(16)), **NOISELESS).sum() == 0
+    with pytest.raises(ValueError, match="dead_rings"):
+        LidarConfig(dead_rings=(16,))
+
+
+def _rollout(steps=12, seed=3, **kw):
+    env = gym.make("bulletform/Formation-v0", num_robots=4, **kw).unwrapped
+    try:
+        obs, info = env.reset(seed=seed)
+        out = [(obs["occupancy"].copy(), info["positions"].copy())]
+        for _ in range(steps):
+            obs, _, _, _, info = env.step(np.tile([0.4, 0.6], (4, 1)))
+            out.append((obs["occupancy"].copy(), info["positions"].copy()))
+        return out, info
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_env_off_is_todays_and_latency_delays_the_very_same_maps():
+    clean, _ = _rollout()
+    off, _ = _rollout(impairments={})
+    late, _ = _rollout(impairments={"map_latency_steps": 2})
+    for (m0, p0), (m1, p1), (_, p2) in zip(clean, off, late, strict=True):
+        assert np.array_equal(m0, m1) and np.array_equal(p0, p1) and np.array_equal(p0, p2)
+    for k, (m, _) in enumerate(late):  # the clean map of step k - 2 (the first one before that)
+        assert np.array_equal(m, clean[max(k - 2, 0)][0])
+    assert any(not np.array_equal(clean[k][0], clean[k - 2][0]) for k in range(2, 13))
+
+
+@pytest.mark.slow
+def test_env_faults_replay_with_the_seed_and_a_stopped_robot_stays():
+    imp = {"wheel_noise_std_mps": 0.05, "stops": [{"robot": 2, "at_s": 0.2}]}
+    a, info = _rollout(steps=20, impairments=imp)
+    b, _ = _rollout(steps=20, impairments=imp)
+    clean, _ = _rollout(steps=20)
+    assert all(np.array_equal(x[1], y[1]) for x, y in zip(a, b, strict=True))  # replayed
+    assert not np.allclose(a[-1][1][0], clean[-1][1][0])  # the noise moved robot 0
+    assert info["stopped"].tolist() == [False, False, True, False]
+    moved_after = np.linalg.norm(a[-1][1][2] - a[10][1][2])  # 0.5 s after the stop onwards
+    moved_before = np.linalg.norm(clean[-1][1][2] - clean[10][1][2])
+    assert moved_after < 0.02 < moved_before
