@@ -43,6 +43,17 @@ class Impairments:
     """a constant offset per robot and wheel, drawn at reset, Gaussian with this spread, m/s"""
     stops: tuple[RobotStop, ...] = field(default=())
     """robots whose motors die, and when (``[{robot = 2, at_s = 30.0}]`` in TOML)"""
+    packet_loss: float = 0.0
+    """share of the GNN's neighbour messages lost (each directed Gabriel link, each step)"""
+    packet_loss_burst_steps: float = 0.0
+    """0 = losses independent; >= 1 = bursty: a two-state Gilbert–Elliott channel per link (bad
+    state loses every message, good none) whose bad spells last this many steps on average and
+    whose long-run loss is ``packet_loss``"""
+    message_latency_steps: int = 0
+    """a message sent at step t arrives at step t + this"""
+    message_max_age_steps: int = 20
+    """a receiver drops what it holds from a neighbour once it is older than this (steps); it
+    acts on the latest message of each neighbour younger than that, or without that neighbour"""
 
     @classmethod
     def from_any(cls, value, num_robots: int | None = None, duration_s: float | None = None):
@@ -80,9 +91,27 @@ class Impairments:
         p = self.spurious_rate
         if not (isinstance(p, (int, float)) and not isinstance(p, bool) and 0 <= p <= 1):
             raise ValueError(f"impairments.spurious_rate must lie in [0, 1], got {p!r}")
-        k = self.map_latency_steps
-        if not (isinstance(k, int) and not isinstance(k, bool) and k >= 0):
-            raise ValueError(f"impairments.map_latency_steps must be an integer >= 0, got {k!r}")
+        for name in ("map_latency_steps", "message_latency_steps", "message_max_age_steps"):
+            k = getattr(self, name)
+            if not (isinstance(k, int) and not isinstance(k, bool) and k >= 0):
+                raise ValueError(f"impairments.{name} must be an integer >= 0, got {k!r}")
+        p = self.packet_loss
+        if not (isinstance(p, (int, float)) and not isinstance(p, bool) and 0 <= p < 1):
+            raise ValueError(f"impairments.packet_loss must lie in [0, 1), got {p!r}")
+        b = self.packet_loss_burst_steps
+        if not (isinstance(b, (int, float)) and not isinstance(b, bool) and (b == 0 or b >= 1)):
+            raise ValueError(f"impairments.packet_loss_burst_steps must be 0 or >= 1, got {b!r}")
+        if b and p / (1 - p) / b > 1:
+            raise ValueError(
+                f"impairments.packet_loss_burst_steps: bursts of {b} steps cannot make a loss "
+                f"of {p} (the good state would last under one step); use longer bursts"
+            )
+        if self.message_latency_steps > self.message_max_age_steps:
+            raise ValueError(
+                "impairments.message_latency_steps must not exceed message_max_age_steps "
+                f"({self.message_latency_steps} > {self.message_max_age_steps}): every message "
+                "would be too old on arrival"
+            )
         if any(not 0 <= r < 16 for r in self.dead_rings):
             raise ValueError(f"impairments.dead_rings must lie in 0..15, got {self.dead_rings}")
         for s in self.stops:
@@ -99,6 +128,16 @@ class Impairments:
     @property
     def active(self) -> bool:
         return self != Impairments()
+
+    @property
+    def communication(self) -> bool:
+        """Whether the GNN's messages are impaired (the env then reports ``message_age``)."""
+        return self.packet_loss > 0 or self.message_latency_steps > 0
+
+    def changed(self) -> dict:
+        """The fields that differ from the defaults, as in :meth:`to_dict`."""
+        default = Impairments().to_dict()
+        return {k: v for k, v in self.to_dict().items() if v != default[k]}
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -200,3 +239,45 @@ def spurious_maps(
     pts = directions[ray] * r[:, None]
     keep = pts[:, 2] + height_m >= ground_filter_m
     return occupancy_maps(pts[keep, :2], owner[keep], num_robots)
+
+
+class Channel:
+    """The Gabriel-graph message links of one episode, content-free: which step's message each
+    robot holds from each other robot. At step t every robot sends to its Gabriel neighbours of
+    step t; each directed link loses the message (independently, or when its Gilbert–Elliott
+    state is bad), else it arrives at t + latency; a receiver keeps the newest message it got
+    from each sender and drops it once older than ``message_max_age_steps``."""
+
+    def __init__(self, imp: Impairments, rng: np.random.Generator, num_robots: int):
+        self.imp, self.rng, self.n = imp, rng, num_robots
+        self.held = np.full((num_robots, num_robots), -1, np.int64)  # [receiver, sender] sent step
+        self.bad = np.zeros((num_robots, num_robots), bool)  # Gilbert–Elliott state per link
+        self.pending: deque = deque()  # (arrival step, sent-step matrix, -1 = nothing)
+        b, p = imp.packet_loss_burst_steps, imp.packet_loss
+        self.p_bad_to_good = 1.0 / b if b else 0.0
+        self.p_good_to_bad = p / (1 - p) / b if b else 0.0
+
+    def lost(self) -> np.ndarray:
+        """``bool (N, N)``: which links lose this step's message (draws one step of the channel)."""
+        imp, shape = self.imp, (self.n, self.n)
+        if imp.packet_loss == 0:
+            return np.zeros(shape, bool)
+        if not imp.packet_loss_burst_steps:
+            return self.rng.random(shape) < imp.packet_loss
+        u = self.rng.random(shape)
+        self.bad = np.where(self.bad, u >= self.p_bad_to_good, u < self.p_good_to_bad)
+        return self.bad.copy()
+
+    def step(self, step: int, edges: np.ndarray) -> np.ndarray:
+        """Send step ``step``'s messages over the Gabriel ``edges (E, 2)`` and deliver what arrives
+        now; returns ``message_age int (N, N)``: [i, j] = how many steps old robot i's message
+        from robot j is (0 = sent now), -1 = none held."""
+        link = np.zeros((self.n, self.n), bool)
+        if len(edges):
+            link[edges[:, 0], edges[:, 1]] = link[edges[:, 1], edges[:, 0]] = True
+        sent = np.where(link & ~self.lost(), step, -1)
+        self.pending.append((step + self.imp.message_latency_steps, sent))
+        while self.pending and self.pending[0][0] <= step:
+            self.held = np.maximum(self.held, self.pending.popleft()[1])
+        age = step - self.held
+        return np.where((self.held >= 0) & (age <= self.imp.message_max_age_steps), age, -1)

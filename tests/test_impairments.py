@@ -3,9 +3,11 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 
 import bulletform  # noqa: F401  (registers the env ids)
 from bulletform.impairments import (
+    Channel,
     Impairments,
     ImpairmentState,
     RobotStop,
@@ -160,3 +162,143 @@ def test_env_faults_replay_with_the_seed_and_a_stopped_robot_stays():
     moved_after = np.linalg.norm(a[-1][1][2] - a[10][1][2])  # 0.5 s after the stop onwards
     moved_before = np.linalg.norm(clean[-1][1][2] - clean[10][1][2])
     assert moved_after < 0.02 < moved_before
+
+
+# ---- communication ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "bad, field",
+    [
+        ({"packet_loss": 1.0}, "packet_loss"),
+        ({"packet_loss": -0.2}, "packet_loss"),
+        ({"packet_loss": 0.3, "packet_loss_burst_steps": 0.5}, "packet_loss_burst_steps"),
+        ({"packet_loss": 0.8, "packet_loss_burst_steps": 2}, "packet_loss_burst_steps"),
+        ({"message_latency_steps": -1}, "message_latency_steps"),
+        ({"message_latency_steps": 30}, "message_latency_steps must not exceed"),
+    ],
+)
+def test_bad_communication_impairments_name_the_field(bad, field):
+    with pytest.raises(ValueError, match=field):
+        Impairments.from_any(bad)
+
+
+def test_channel_by_hand_latency_new_links_and_dropped_messages():
+    imp = Impairments(message_latency_steps=2, message_max_age_steps=4)
+    ch = Channel(imp, np.random.default_rng(0), 3)
+    e01, e12 = np.array([[0, 1]]), np.array([[0, 1], [1, 2]])
+    ages = [
+        ch.step(t, e01 if t < 3 else e12 if t < 5 else np.zeros((0, 2), int)) for t in range(11)
+    ]
+    assert (ages[0] == -1).all() and (ages[1] == -1).all()  # nothing has arrived yet
+    assert ages[2][0, 1] == ages[2][1, 0] == 2 and ages[2][1, 2] == -1
+    assert ages[4][1, 2] == -1 and ages[5][1, 2] == ages[5][2, 1] == 2  # link 1-2 from step 3
+    # the last messages were sent at step 4 (arriving at 6): held, ageing, dropped after 4 steps
+    assert [a[0, 1] for a in ages[6:]] == [2, 3, 4, -1, -1]
+    assert (ages[10] == -1).all() and all(np.diag(a).max() == -1 for a in ages)
+
+
+def test_independent_losses_hit_their_rate():
+    ch = Channel(Impairments(packet_loss=0.3), np.random.default_rng(1), 6)
+    edges = np.array([[i, j] for i in range(6) for j in range(i + 1, 6)])
+    fresh = np.mean([(ch.step(t, edges) == 0)[~np.eye(6, dtype=bool)].mean() for t in range(3000)])
+    assert abs(fresh - 0.7) < 0.01  # a message of this step arrived on 70 % of the links
+
+
+def _loss_runs(lost: np.ndarray) -> list[int]:
+    runs, k = [], 0
+    for v in lost:
+        if v:
+            k += 1
+        elif k:
+            runs.append(k)
+            k = 0
+    return runs
+
+
+@pytest.mark.parametrize("burst", [0.0, 5.0])
+def test_gilbert_elliott_keeps_the_mean_loss_and_makes_bursts_of_the_stated_length(burst):
+    ch = Channel(
+        Impairments(packet_loss=0.3, packet_loss_burst_steps=burst), np.random.default_rng(2), 4
+    )
+    lost = np.array([ch.lost()[0, 1] for _ in range(40000)])
+    runs = _loss_runs(lost)
+    assert abs(lost.mean() - 0.3) < 0.015
+    expected = burst if burst else 1 / (1 - 0.3)  # independent: geometric runs, mean 1 / (1 - p)
+    assert abs(np.mean(runs) - expected) < 0.05 * expected
+
+
+def _toy_policy(aggregation, fast):
+    from bulletform.policy.checkpoint import Policy
+    from bulletform.policy.model import FormationPolicy, PolicyConfig
+
+    torch.manual_seed(0)
+    model = FormationPolicy(PolicyConfig(aggregation=aggregation))
+    with torch.no_grad():  # an untrained network barely listens to its neighbours: make it
+        model.gnn.lin.weight[:, model.config.features :] *= 30.0
+        model.encoder.blocks[0][0].weight *= 5.0
+    return Policy(model, fast=fast)
+
+
+def _toy_obs(rng, n=5):
+    gso = np.zeros((n, n), np.float32)
+    for i in range(n):
+        for j in range(i + 1, n):
+            if rng.random() < 0.5 or j == i + 1:
+                gso[i, j] = gso[j, i] = 1.0
+    return {"occupancy": (rng.random((n, 100, 100)) < 0.01).astype(np.uint8), "gso": gso}
+
+
+@pytest.mark.parametrize("aggregation", ["add", "mean"])
+@pytest.mark.parametrize("fast", [False, True])
+def test_fresh_messages_on_every_link_act_as_the_plain_gnn(aggregation, fast, rng):
+    policy = _toy_policy(aggregation, fast)
+    for _ in range(3):
+        obs = _toy_obs(rng)
+        age = np.where(obs["gso"] > 0.5, 0, -1)
+        np.testing.assert_allclose(
+            policy.act(obs, message_age=age), policy.act(obs), rtol=1e-5, atol=1e-5
+        )
+
+
+@pytest.mark.parametrize("aggregation", ["add", "mean"])
+def test_batched_and_decentralised_agree_under_the_same_lost_and_late_messages(aggregation, rng):
+    """Ages drawn by a lossy, late, bursty channel over a changing graph; the team's gather and
+    scatter equals each robot's own mailbox, step by step."""
+    imp = Impairments(packet_loss=0.4, packet_loss_burst_steps=3, message_latency_steps=2)
+    ch = Channel(imp, np.random.default_rng(5), 5)
+    batched, robots = _toy_policy(aggregation, False), _toy_policy(aggregation, False)
+    differ = 0
+    for t in range(12):
+        obs = _toy_obs(rng)
+        i, j = np.nonzero(np.triu(obs["gso"]))
+        age = ch.step(t, np.stack([i, j], 1))
+        a = batched.act(obs, message_age=age)
+        b = robots.act(obs, decentralized=True, message_age=age)
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+        differ += not np.allclose(a, batched.act(obs), atol=1e-3)
+    assert differ >= 8  # the impairment mattered at most steps
+    with pytest.raises(ValueError, match="reset"):  # 12 steps kept at most... after a reset
+        batched.reset(max_age=20)
+        batched.act(obs, message_age=np.where(obs["gso"] > 0.5, 3, -1))
+
+
+@pytest.mark.slow
+def test_env_reports_message_ages_and_links_leave_the_world_alone():
+    clean, _ = _rollout(steps=10)
+    lossy, info = _rollout(steps=10, impairments={"packet_loss": 0.5, "message_latency_steps": 1})
+    assert all(
+        np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1])
+        for x, y in zip(clean, lossy, strict=True)
+    )
+    age = info["message_age"]
+    assert age.shape == (4, 4) and age.min() >= -1 and np.diag(age).max() == -1
+    assert "message_age" not in _rollout(steps=1)[1]
+
+
+def test_evaluate_names_a_bad_impairment_before_running(capsys):
+    from bulletform.cli.evaluate import main
+
+    for bad, field in (('{"packet_loss": 2}', "packet_loss"), ("{oops", "not JSON")):
+        assert main(["--policy", "triangulation", "--trials", "1", "--impairments", bad]) == 2
+        assert field in capsys.readouterr().err

@@ -100,6 +100,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="one-off learned run: each robot zeroes its forward command when it is below F of "
         "full wheel speed (an output stage after the network; default 0 = off)",
     )
+    ap.add_argument(
+        "--impairments",
+        metavar="JSON",
+        help='one-off run: env faults as JSON, e.g. \'{"packet_loss": 0.3, '
+        '"message_latency_steps": 5}\' (fields: bulletform.impairments.Impairments)',
+    )
     ap.add_argument("--no-figures", action="store_true", help="skip PNG/GIF figures")
     ap.add_argument(
         "--report-only",
@@ -131,6 +137,17 @@ def one_off(args, argv: list[str] | None = None) -> int:
         if ctrl == "expert":
             raise ValueError("--forward-deadband needs a learned policy")
         check_deadband(args.forward_deadband)
+    impairments = ""
+    if args.impairments:
+        from bulletform.impairments import Impairments
+
+        try:
+            given = json.loads(args.impairments)
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"--impairments is not JSON ({exc})") from None
+        n = args.num_robots if args.task == "triangulation" else 7
+        imp = Impairments.from_any(given, num_robots=n or 5, duration_s=duration)
+        impairments = json.dumps(imp.changed(), sort_keys=True) if imp.active else ""
     trials = [
         Trial(
             "oneoff",
@@ -142,6 +159,7 @@ def one_off(args, argv: list[str] | None = None) -> int:
             handover_s=args.handover,
             forward_deadband=args.forward_deadband or 0.0,
             expert=args.expert if ctrl == "expert" else "paper",
+            impairments=impairments,
         )
         for s in range(trials_n)
     ]
@@ -169,6 +187,7 @@ def one_off(args, argv: list[str] | None = None) -> int:
     lines.append(
         f"{args.task}, {ctrl if ctrl != 'expert' else f'expert ({args.expert})'}, "
         f"N = {rows[0]['num_robots']}, {len(rows)} trials of {duration:.0f} s"
+        + (f", impairments {impairments}" if impairments else "")
     )
     lines.append(f"  success@5%  = {100 * np.mean([r['success_5'] for r in rows]):.1f} %")
     lines.append(f"  success@10% = {100 * np.mean([r['success_10'] for r in rows]):.1f} %")
@@ -226,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.expert != "paper" and args.config:
         print("error: --expert is for a one-off run (no --config)", file=sys.stderr)
+        return 2
+    if args.impairments and args.config:
+        print("error: --impairments is for a one-off run (no --config)", file=sys.stderr)
         return 2
     try:
         if args.config is None:

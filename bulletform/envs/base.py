@@ -20,7 +20,13 @@ from bulletform.constants import (
     START_RADIUS_M,
 )
 from bulletform.graph import gabriel_edges
-from bulletform.impairments import Impairments, ImpairmentState, spurious_maps, stopped
+from bulletform.impairments import (
+    Channel,
+    Impairments,
+    ImpairmentState,
+    spurious_maps,
+    stopped,
+)
 from bulletform.occupancy import MAP_FRAMES, MAP_SIZE, add_compass, to_world_frame
 from bulletform.sim.lidar import Lidar, LidarConfig
 from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, World
@@ -196,6 +202,7 @@ class FormationEnvBase(gym.Env):
             lidar_config = replace(lidar_config, dead_rings=self.impairments.dead_rings)
         self.lidar = Lidar(lidar_config)
         self._faults: ImpairmentState | None = None  # this episode's, when impairments are on
+        self._channel: Channel | None = None  # this episode's message links, when impaired
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
         self.landmark_body = landmark_body  # "robot" (paper) or "beacon" (LIDAR-distinct drum)
@@ -279,10 +286,12 @@ class FormationEnvBase(gym.Env):
         self.world.build(pos, head, self.landmark_mask)
         self.expert.reset()
         self._steps = 0
-        if self.impairments.active:  # a stream of its own: the env's other draws stay as without
-            child = self.np_random.bit_generator.seed_seq.spawn(1)[0]
-            self._faults = ImpairmentState(
-                self.impairments, np.random.default_rng(child), self.num_robots
+        if self.impairments.active:  # streams of their own: the env's other draws stay as without
+            faults, links = self.np_random.bit_generator.seed_seq.spawn(2)
+            imp, n = self.impairments, self.num_robots
+            self._faults = ImpairmentState(imp, np.random.default_rng(faults), n)
+            self._channel = (
+                Channel(imp, np.random.default_rng(links), n) if imp.communication else None
             )
         return self._observe()
 
@@ -339,6 +348,8 @@ class FormationEnvBase(gym.Env):
         }
         if self.impairments.stops:
             info["stopped"] = stopped(self.impairments, self.num_robots, info["time"])
+        if self._channel is not None:
+            info["message_age"] = self._channel.step(self._steps, edges)
         return {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}, info
 
     def _impaired_maps(self, maps: np.ndarray) -> np.ndarray:

@@ -38,12 +38,14 @@ class Trial:
     handover_s: float = 0.0  # > 0: the expert drives until then, the policy after (a hold test)
     forward_deadband: float = 0.0  # > 0: the policy's forward dead band (Policy)
     expert: str = "paper"  # the triangulation teacher of an expert trial (env keyword ``expert``)
+    impairments: str = ""  # JSON of the env keyword ``impairments`` ("" = none)
 
     @property
     def key(self) -> str:
         key = f"{self.group}|{self.task}|{self.controller}|{self.num_robots}|{self.seed}|{self.duration_s}"
         key += f"|handover{self.handover_s}" if self.handover_s else ""
         key += f"|expert-{self.expert}" if self.expert != "paper" else ""
+        key += f"|impairments{self.impairments}" if self.impairments else ""
         return key + (f"|deadband{self.forward_deadband}" if self.forward_deadband else "")
 
 
@@ -170,6 +172,8 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
         if trial.task != "triangulation":
             raise ValueError(f"expert={trial.expert!r} is a triangulation teacher")
         env_kwargs = {"expert": trial.expert}
+    if trial.impairments:
+        env_kwargs = {**env_kwargs, "impairments": json.loads(trial.impairments)}
     if env_kwargs:
         extra["env_kwargs"] = env_kwargs
     extra["physics"] = _physics_of(env_kwargs)

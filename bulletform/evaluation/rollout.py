@@ -51,6 +51,8 @@ def run_trial(
     env = make_env(task, num_robots, observe=not expert, **kwargs)
     try:
         obs, info = env.reset(seed=int(seed))
+        if not expert and hasattr(controller, "reset"):  # a new episode for stateful policies
+            controller.reset(env.unwrapped.impairments.message_max_age_steps)
         steps = int(round(duration_s / env.dt))
         times, errors = [info["time"]], [info["formation_error"]]
         start = info["positions"].copy()
@@ -71,7 +73,12 @@ def run_trial(
             led = expert or info["time"] < handover_s - 1e-9  # the expert leads until hand-over
             if not led and handover is None and handover_s > 0:
                 handover = (info["formation_error"], info["positions"].copy())
-            action = info["expert_action"] if led else controller.act(obs)
+            if led:
+                action = info["expert_action"]
+            elif "message_age" in info:  # impaired communication: the messages robots hold
+                action = controller.act(obs, message_age=info["message_age"])
+            else:
+                action = controller.act(obs)
             if rec is not None:
                 rec.add(
                     info["time"],

@@ -13,6 +13,7 @@ import json
 import os
 import pickle
 import tempfile
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -167,6 +168,7 @@ class Policy:
         self.task = self.metadata.get("task")
         # environment keywords the policy was trained with (e.g. landmark_body); evaluation uses them
         self.env_kwargs = dict(self.metadata.get("env_kwargs") or {})
+        self.reset()
         self._fast = None
         if fast:
             from bulletform.policy.fast import FastPolicy
@@ -213,10 +215,22 @@ class Policy:
             raise ValueError(f"policy has no known task ({self.task!r}); tasks: {list(ENV_IDS)}")
         return gym.make(ENV_IDS[self.task], **{**self.env_kwargs, **overrides})
 
-    def act(self, obs: dict, decentralized: bool = False) -> np.ndarray:
+    def act(
+        self, obs: dict, decentralized: bool = False, message_age: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Actions ``(N, 2)``. ``message_age`` (``info["message_age"]`` of an env with impaired
+        communication): each robot aggregates the latest message it holds from each neighbour
+        (:mod:`bulletform.policy.messages`); the policy then keeps the team's recent features,
+        so call :meth:`reset` at the start of every episode."""
         occ, gso = obs["occupancy"], obs["gso"]
         self.check_maps(occ)
-        if decentralized:
+        if message_age is not None:
+            acts = [
+                self._act_held(k, occ, gso, message_age, decentralized)
+                for k in range(len(self.models))
+            ]
+            self._step += 1
+        elif decentralized:
             acts = [m.act_decentralized(occ, gso) for m in self.models]
         elif self._fast is not None:
             acts = [f.act(occ, gso) for f in self._fast]
@@ -224,6 +238,52 @@ class Policy:
             acts = [m.act_batched(occ, gso) for m in self.models]
         out = acts[0] if len(acts) == 1 else np.mean(acts, axis=0).astype(np.float32)
         return forward_deadband(out, self.forward_deadband)
+
+    def reset(self, max_age: int = 20) -> None:
+        """Forget the features kept for stale messages (a new episode); ``max_age``: the oldest
+        message, in steps, the env hands out (``Impairments.message_max_age_steps``)."""
+        self._step = 0
+        self._max_age = int(max_age)
+        self._history = [deque(maxlen=self._max_age + 1) for _ in self.models]
+        self._mail = [None for _ in self.models]
+
+    @torch.no_grad()
+    def _act_held(self, k, occ, gso, message_age, decentralized) -> np.ndarray:
+        from bulletform.policy.messages import Mailboxes, aggregate_held
+
+        model = self.models[k]
+        if model.gnn.k != 1:
+            raise ValueError(
+                f"impaired communication needs a one-hop network; this one has k = {model.gnn.k}"
+            )
+        aggr, gnn, head = model.config.aggregation, model.gnn, model.head
+        age = np.asarray(message_age)
+        if decentralized:  # each robot: its own map, its own mailbox (the eager network)
+            n = len(occ)
+            if self._mail[k] is None:
+                self._mail[k] = Mailboxes(n, self._max_age)
+            mail = self._mail[k]
+            xs = [model.encoder(model.maps_tensor(occ[i : i + 1]))[0] for i in range(n)]
+            mail.send(self._step, xs)
+            mail.receive(self._step, age)
+            out = []
+            for i in range(n):
+                held = mail.aggregate(i, np.flatnonzero(np.asarray(gso[i]) > 0.5), age, aggr)
+                z = torch.cat([xs[i], torch.zeros_like(xs[i]) if held is None else held])
+                out.append(head(gnn.activation(gnn.lin(z))))
+            return torch.stack(out).numpy().astype(np.float32)
+        if self._fast is not None:
+            fast = self._fast[k].model
+            maps = model.maps_tensor(occ).contiguous(memory_format=torch.channels_last)
+            x = fast.encoder(maps)
+            gnn, head = fast.gnn, fast.head
+        else:
+            x = model.encoder(model.maps_tensor(occ))
+        self._history[k].appendleft(x)
+        held = aggregate_held(list(self._history[k]), age, gso, aggr)
+        return (
+            head(gnn.activation(gnn.lin(torch.cat([x, held], dim=-1)))).numpy().astype(np.float32)
+        )
 
     __call__ = act
 
