@@ -40,9 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--controller",
-        choices=["expert", "learned"],
+        choices=["expert", "learned", "modular"],
         default=None,
-        help="one-off run: which controller",
+        help="one-off run: which controller (modular: each robot detects the others in its own "
+        "map and applies eq. (7) to the estimates, bulletform.modular; no communication)",
     )
     ap.add_argument(
         "--expert",
@@ -125,8 +126,12 @@ def one_off(args, argv: list[str] | None = None) -> int:
     ctrl = (
         "expert"
         if args.controller == "expert" or (args.controller is None and args.policy is None)
+        else "modular"
+        if args.controller == "modular"
         else (args.policy or args.task)
     )
+    if ctrl == "modular" and (args.policy or args.task != "triangulation"):
+        raise ValueError("--controller modular runs the triangulation and takes no --policy")
     if args.expert != "paper" and (ctrl != "expert" or args.task != "triangulation"):
         raise ValueError("--expert picks the teacher of a triangulation expert run")
     if args.handover and (ctrl == "expert" or args.handover >= duration):
@@ -165,7 +170,8 @@ def one_off(args, argv: list[str] | None = None) -> int:
     ]
     check_policies(trials)
     out = Path(
-        args.out or f"reports/oneoff-{args.task}-{'expert' if ctrl == 'expert' else 'learned'}"
+        args.out
+        or f"reports/oneoff-{args.task}-{ctrl if ctrl in ('expert', 'modular') else 'learned'}"
     )
     t0 = time.time()
     stats: dict = {}

@@ -29,7 +29,7 @@ PAPER_SIZES = [4, 5, 6, 7, 8, 9]
 class Trial:
     group: str  # "table2", "scalability", "shapes"
     task: str
-    controller: str  # "expert" or a policy name/path
+    controller: str  # "expert", "modular" (a built-in, BUILTIN_CONTROLLERS) or a policy name/path
     num_robots: int | None
     seed: int
     duration_s: float
@@ -63,6 +63,7 @@ _PROTOCOL_KEYS = {
     "animation",
 }
 
+BUILTIN_CONTROLLERS = ("expert", "modular")  # controllers that are not a policy file
 ANIMATION_EVERY = 10  # control steps between GIF frames (10 x DT_S = 0.5 s)
 
 
@@ -152,7 +153,13 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
 
     torch.set_num_threads(1)
     controller, extra = "expert", {"cpu": cpu_model(), "cpu_isa": cpu_isa()}
-    if trial.controller != "expert":
+    if trial.controller == "modular":
+        from bulletform.modular import ModularController
+
+        if trial.task != "triangulation":
+            raise ValueError("the modular baseline forms the triangulation only")
+        controller = ModularController()
+    elif trial.controller != "expert":
         extra["policy_sha256"] = policy_fingerprint(trial.controller)
         # a rewritten file is reloaded
         cache_key = (trial.controller, extra["policy_sha256"], trial.forward_deadband)
@@ -167,7 +174,7 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
             raise ValueError(
                 f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"
             )
-    env_kwargs = {} if controller == "expert" else controller.env_kwargs
+    env_kwargs = getattr(controller, "env_kwargs", {})
     if controller == "expert" and trial.expert != "paper":  # "paper" is run_trial's default
         if trial.task != "triangulation":
             raise ValueError(f"expert={trial.expert!r} is a triangulation teacher")
@@ -194,7 +201,7 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
 
 def _save_record(row: dict, rec, records_dir: Path) -> dict:
     if rec is not None:
-        who = "expert" if row["controller"] == "expert" else "learned"
+        who = row["controller"] if row["controller"] in BUILTIN_CONTROLLERS else "learned"
         name = f"{row['group']}_{row['task']}_{who}_N{row['num_robots']}_s{row['seed']}.npz"
         rec.save(records_dir / name)
         row["record"] = name
@@ -238,7 +245,8 @@ def check_policies(trials: list[Trial]) -> None:
     """Fail before anything runs when a policy is missing or trained for another task."""
     from bulletform.policy.checkpoint import load_policy
 
-    for name, task in sorted({(t.controller, t.task) for t in trials if t.controller != "expert"}):
+    policies = {(t.controller, t.task) for t in trials if t.controller not in BUILTIN_CONTROLLERS}
+    for name, task in sorted(policies):
         pol = load_policy(name)
         if pol.task not in (None, task):
             raise ValueError(f"policy {name!r} was trained for {pol.task!r}, not {task!r}")
@@ -260,7 +268,7 @@ def _still_valid(row: dict, fingerprints: dict[str, str]) -> bool:
     if row.get("physics") != _physics_of(row.get("env_kwargs") or {}):
         return False
     ctrl = row.get("controller")
-    return ctrl == "expert" or (
+    return ctrl in BUILTIN_CONTROLLERS or (
         ctrl in fingerprints and row.get("policy_sha256") == fingerprints[ctrl]
     )
 
@@ -270,7 +278,9 @@ def _finished(path: Path, trials: list[Trial]) -> tuple[dict[str, dict], set[str
     ``trials`` whose latest row ran with other weights or physics (rows of other trials, e.g. of
     a protocol sharing the folder, are neither)."""
     fingerprints = {
-        c: policy_fingerprint(c) for c in sorted({t.controller for t in trials}) if c != "expert"
+        c: policy_fingerprint(c)
+        for c in sorted({t.controller for t in trials})
+        if c not in BUILTIN_CONTROLLERS
     }
     done: dict[str, dict] = {}
     stale: set[str] = set()

@@ -51,8 +51,13 @@ def run_trial(
     env = make_env(task, num_robots, observe=not expert, **kwargs)
     try:
         obs, info = env.reset(seed=int(seed))
-        if not expert and hasattr(controller, "reset"):  # a new episode for stateful policies
-            controller.reset(env.unwrapped.impairments.message_max_age_steps)
+        if not expert and hasattr(controller, "reset"):  # a new episode for stateful controllers
+            from bulletform.policy.checkpoint import Policy
+
+            if isinstance(controller, Policy):  # it keeps features for stale messages
+                controller.reset(env.impairments.message_max_age_steps)
+            else:
+                controller.reset()
         steps = int(round(duration_s / env.dt))
         times, errors = [info["time"]], [info["formation_error"]]
         start = info["positions"].copy()
