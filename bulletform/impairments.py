@@ -31,6 +31,11 @@ class RobotStop:
 class Impairments:
     """What goes wrong, and how much. Defaults: nothing."""
 
+    lidar_noise_std_m: float | None = None
+    """LIDAR range noise σ, m, in place of ``lidar={"noise_std_m": ...}`` (None = the LIDAR's own)"""
+    ray_dropout: float | None = None
+    """probability that a ray returns nothing, in place of ``lidar={"dropout": ...}`` (None = the
+    LIDAR's own); both draw from the LIDAR's stream, as they always have"""
     dead_rings: tuple[int, ...] = ()
     """LIDAR rings (0 = lowest elevation … 15) that return nothing, on every robot"""
     spurious_rate: float = 0.0
@@ -83,6 +88,16 @@ class Impairments:
 
     def check(self, num_robots: int | None = None, duration_s: float | None = None) -> None:
         """Raise ``ValueError`` naming the first field whose value is impossible."""
+        sigma = self.lidar_noise_std_m
+        if sigma is not None and not (
+            isinstance(sigma, (int, float)) and not isinstance(sigma, bool) and sigma >= 0
+        ):
+            raise ValueError(f"impairments.lidar_noise_std_m must be a number >= 0, got {sigma!r}")
+        q = self.ray_dropout
+        if q is not None and not (
+            isinstance(q, (int, float)) and not isinstance(q, bool) and 0 <= q < 1
+        ):
+            raise ValueError(f"impairments.ray_dropout must lie in [0, 1), got {q!r}")
         nonneg = ("wheel_noise_std_mps", "wheel_bias_std_mps")
         for name in nonneg:
             v = getattr(self, name)

@@ -55,6 +55,17 @@ def settling_time(times, errors, tol: float) -> float | None:
     return _first_time_below_until_end(t, e, tol)
 
 
+def recovery_time(times, errors, event_s: float, tol: float) -> float | None:
+    """Seconds from ``event_s`` (e.g. a robot stopping) until the instantaneous error stays below
+    ``tol`` to the end: 0 if it never rises to ``tol`` after the event; None if it ends above."""
+    t, e = _check_series(times, errors)
+    after = t >= event_s - _EPS
+    if not after.any():
+        raise ValueError(f"event at {event_s} s after the last sample ({t[-1]} s)")
+    settled = _first_time_below_until_end(t[after], e[after], tol)
+    return None if settled is None else settled - float(t[after][0])
+
+
 def group_formation_error(times, errors, window: float = WINDOW_S) -> float:
     """``Ē_g/d* = W(T)``: mean error over the last ``window`` seconds."""
     return float(trailing_mean(times, errors, window)[-1])

@@ -302,3 +302,15 @@ def test_evaluate_names_a_bad_impairment_before_running(capsys):
     for bad, field in (('{"packet_loss": 2}', "packet_loss"), ("{oops", "not JSON")):
         assert main(["--policy", "triangulation", "--trials", "1", "--impairments", bad]) == 2
         assert field in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_impairment_lidar_noise_and_dropout_are_the_lidars_own():
+    a, _ = _rollout(steps=3, impairments={"lidar_noise_std_m": 0.1, "ray_dropout": 0.2})
+    b, _ = _rollout(steps=3, lidar={"noise_std_m": 0.1, "dropout": 0.2})
+    clean, _ = _rollout(steps=3)
+    assert all(np.array_equal(x[0], y[0]) for x, y in zip(a, b, strict=True))
+    assert not all(np.array_equal(x[0], y[0]) for x, y in zip(a, clean, strict=True))
+    for bad in ({"lidar_noise_std_m": -0.1}, {"ray_dropout": 1.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            Impairments.from_any(bad)

@@ -267,6 +267,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         from bulletform.evaluation.report import write_figures as write_paper_figures
         from bulletform.evaluation.report import write_summary as write_paper_summary
+        from bulletform.evaluation.robustness import (
+            build_robustness_trials,
+            write_robustness_figure,
+            write_robustness_summary,
+        )
         from bulletform.evaluation.scale import (
             build_scale_trials,
             write_scale_figure,
@@ -274,8 +279,15 @@ def main(argv: list[str] | None = None) -> int:
         )
 
         cfg = load_protocol(args.config)
-        scale = cfg.get("kind") == "scale"
-        if scale:
+        kind = cfg.get("kind")
+        scale = kind == "scale"
+        if kind == "robustness":
+            if args.trials is not None:
+                cfg["trials"] = args.trials
+            if args.duration is not None:
+                cfg["duration_s"] = args.duration
+            trials = build_robustness_trials(cfg)
+        elif scale:
             for block in cfg.get("blocks", []):
                 if args.trials is not None:
                     block["trials"] = args.trials
@@ -297,11 +309,15 @@ def main(argv: list[str] | None = None) -> int:
         check_policies(trials)
 
         def write_summary(rows, out, header):  # the protocol's own report
+            if kind == "robustness":
+                return write_robustness_summary(rows, out, header, cfg)
             if not scale:
                 return write_paper_summary(rows, out, header)
             return write_scale_summary(rows, out, header)
 
         def write_figures(rows, out):
+            if kind == "robustness":
+                return write_robustness_figure(rows, out, cfg)
             return write_scale_figure(rows, out) if scale else write_paper_figures(rows, out)
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -196,6 +196,10 @@ class FormationEnvBase(gym.Env):
         self.render_size = render_size  # pixels of the square rgb_array image
         self.impairments = Impairments.from_any(impairments, task.num_robots)
         lidar_config = LidarConfig.from_any(lidar)
+        if self.impairments.lidar_noise_std_m is not None:
+            lidar_config = replace(lidar_config, noise_std_m=self.impairments.lidar_noise_std_m)
+        if self.impairments.ray_dropout is not None:
+            lidar_config = replace(lidar_config, dropout=self.impairments.ray_dropout)
         if self.impairments.dead_rings:
             if lidar_config.dead_rings:
                 raise ValueError("dead_rings given both in lidar and in impairments")

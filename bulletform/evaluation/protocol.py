@@ -70,11 +70,12 @@ ANIMATION_EVERY = 10  # control steps between GIF frames (10 x DT_S = 0.5 s)
 def load_protocol(path: str | Path) -> dict:
     with open(path, "rb") as fh:
         cfg = tomllib.load(fh)
-    if cfg.get("kind", "paper") not in ("paper", "scale"):
+    if cfg.get("kind", "paper") not in ("paper", "scale", "robustness"):
         raise ValueError(
-            f"{path}: kind must be 'paper' (the default) or 'scale', got {cfg['kind']!r}"
+            f"{path}: kind must be 'paper' (the default), 'scale' or 'robustness', "
+            f"got {cfg['kind']!r}"
         )
-    if cfg.get("kind") == "scale":  # checked by evaluation.scale.build_scale_trials
+    if cfg.get("kind") in ("scale", "robustness"):  # checked by their build_*_trials
         return cfg
     unknown = set(cfg) - _PROTOCOL_KEYS
     if unknown:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from bulletform.envs.factory import make_env  # noqa: F401  (re-exported: older imports)
-from bulletform.metrics import summarize
+from bulletform.metrics import recovery_time, summarize
 from bulletform.occupancy import landmarks_in_view
 from bulletform.recording import EpisodeRecorder
 
@@ -51,13 +51,13 @@ def run_trial(
     env = make_env(task, num_robots, observe=not expert, **kwargs)
     try:
         obs, info = env.reset(seed=int(seed))
-        if not expert and hasattr(controller, "reset"):  # a new episode for stateful controllers
-            from bulletform.policy.checkpoint import Policy
+        from bulletform.policy.checkpoint import Policy
 
-            if isinstance(controller, Policy):  # it keeps features for stale messages
-                controller.reset(env.impairments.message_max_age_steps)
-            else:
-                controller.reset()
+        talks = isinstance(controller, Policy)  # a learned policy exchanges GNN messages
+        if talks:  # a new episode: it keeps features for stale messages
+            controller.reset(env.impairments.message_max_age_steps)
+        elif not expert and hasattr(controller, "reset"):
+            controller.reset()
         steps = int(round(duration_s / env.dt))
         times, errors = [info["time"]], [info["formation_error"]]
         start = info["positions"].copy()
@@ -80,7 +80,7 @@ def run_trial(
                 handover = (info["formation_error"], info["positions"].copy())
             if led:
                 action = info["expert_action"]
-            elif "message_age" in info:  # impaired communication: the messages robots hold
+            elif talks and "message_age" in info:  # impaired links: the messages robots hold
                 action = controller.act(obs, message_age=info["message_age"])
             else:
                 action = controller.act(obs)
@@ -113,6 +113,10 @@ def run_trial(
             start_positions=np.round(start, 3).tolist(),
             final_positions=np.round(info["positions"], 3).tolist(),
         )
+        stops = env.impairments.stops
+        if stops and max(s.at_s for s in stops) <= times[-1]:
+            last = max(s.at_s for s in stops)  # the others re-form around the stopped robots
+            out["recovery_s_10"] = recovery_time(np.array(times), np.array(errors), last, 0.10)
         if handover is not None:
             out["handover_error"] = float(handover[0])
             out["handover_positions"] = np.round(handover[1], 3).tolist()

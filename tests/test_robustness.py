@@ -1,0 +1,98 @@
+"""The robustness protocol: trials on shared starts, bad sweeps named, a report from rows."""
+
+import json
+
+import numpy as np
+import pytest
+
+from bulletform.evaluation.protocol import load_protocol
+from bulletform.evaluation.robustness import (
+    build_robustness_trials,
+    write_robustness_figure,
+    write_robustness_summary,
+)
+from bulletform.metrics import recovery_time
+
+CFG = {
+    "kind": "robustness",
+    "controllers": ["triangulation", "expert"],
+    "sizes": [5],
+    "trials": 2,
+    "duration_s": 10.0,
+    "sweeps": [
+        {"field": "packet_loss", "values": [0.0, 0.3]},
+        {"field": "lidar_noise_std_m", "values": [0.1]},
+        {"field": "stops", "values": [[], [{"robot": 1, "at_s": 5.0}]]},
+    ],
+}
+
+
+def test_trials_share_starts_and_the_clean_point_runs_once():
+    trials = build_robustness_trials(CFG)
+    # packet loss 0 and no stops are both the clean env: one set of trials for them
+    points = {t.impairments for t in trials}
+    assert points == {
+        "",
+        '{"packet_loss": 0.3}',
+        '{"lidar_noise_std_m": 0.1}',
+        '{"stops": [{"at_s": 5.0, "robot": 1}]}',
+    }
+    assert len(trials) == 4 * 2 * 2  # points x starts x controllers
+    assert {t.seed for t in trials} == {3500, 3501}  # base_seed + 100 N + s for every point
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        ({"sweeps": [{"field": "sigma", "values": [0.1]}]}, r"sweeps\[0\].field"),
+        ({"sweeps": [{"field": "packet_loss", "values": [1.5]}]}, "packet_loss"),
+        ({"sweeps": [{"field": "stops", "values": [[{"robot": 7, "at_s": 1.0}]]}]}, "robot 7"),
+        ({"sweeps": [{"field": "stops", "values": [[{"robot": 1, "at_s": 11.0}]]}]}, "outside"),
+        ({"sweeps": [{"field": "packet_loss", "values": []}]}, "values"),
+        ({"sweeps": []}, "sweeps"),
+        ({"controllers": []}, "controllers"),
+        ({"trials": 0}, "trials"),
+        ({"bogus": 1}, "bogus"),
+    ],
+)
+def test_bad_protocols_are_named_before_anything_runs(change, match):
+    with pytest.raises(ValueError, match=match):
+        build_robustness_trials({**CFG, **change})
+
+
+def test_the_committed_protocol_loads_and_builds():
+    cfg = load_protocol("evaluate/robustness.toml")
+    trials = build_robustness_trials(cfg)
+    assert {t.num_robots for t in trials} == {5, 9} and len({t.seed for t in trials}) == 20
+    assert {t.controller for t in trials} == {"triangulation", "modular", "expert"}
+
+
+def test_recovery_time_by_hand():
+    t = np.arange(0, 10.5, 0.5)
+    e = np.where((t >= 4) & (t < 6.5), 0.3, 0.02)  # a robot stops at 4 s; back below at 6.5 s
+    assert recovery_time(t, e, 4.0, 0.1) == pytest.approx(2.5)
+    assert recovery_time(t, np.full_like(t, 0.02), 4.0, 0.1) == 0.0
+    assert recovery_time(t, np.where(t >= 4, 0.3, 0.0), 4.0, 0.1) is None
+    with pytest.raises(ValueError, match="after the last sample"):
+        recovery_time(t, e, 11.0, 0.1)
+
+
+def _row(ctrl, imp, ge, ok, rec=None):
+    return {"controller": ctrl, "num_robots": 5, "impairments": imp, "group_error": ge,
+            "success_10": ok, "recovery_s_10": rec, "cpu": "X", "cpu_isa": "Y"}  # fmt: skip
+
+
+def test_the_summary_reads_the_rows_by_point(tmp_path):
+    rows = [
+        _row("triangulation", "", 0.02, True),
+        _row("triangulation", "", 0.04, True),
+        _row("triangulation", '{"packet_loss": 0.3}', 0.06, True),
+        _row("triangulation", '{"packet_loss": 0.3}', 0.12, False),
+        _row("triangulation", '{"stops": [{"at_s": 5.0, "robot": 1}]}', 0.05, True, 3.0),
+    ]
+    text = write_robustness_summary(rows, tmp_path, "test", CFG)
+    assert "| 0 | 100 % (2), 3.00 % [2.50–3.50] |" in text  # median of 2 and 4 %
+    assert "| 0.3 | 50 % (2), 9.00 % [7.50–10.50], ×3.00 |" in text
+    assert "recovery 3.0 s" in text and "| 0.1 | – |" in text  # no rows for σ = 0.1
+    assert json.loads((tmp_path / "results.json").read_text()) == rows
+    assert write_robustness_figure(rows, tmp_path, CFG) == "robustness.png"
