@@ -214,7 +214,9 @@ def write_robustness_figure(rows: list[dict], out_dir: Path, cfg: dict) -> str:
                         *zip(*weak, strict=True), "o", mfc="white", color=line.get_color(), ms=7
                     )
         ax.set_xticks(range(len(ticks)))
-        ax.set_xticklabels([t if len(t) < 12 else t[:10] + "…" for t in ticks], fontsize=7)
+        ax.set_xticklabels(ticks, fontsize=7)
+        if isinstance(sw["values"][0], list):
+            ax.set_xlabel(f"number of {sw['field']} entries", fontsize=8)
         ax.set_title(sw.get("name", sw["field"]), fontsize=9)
         ax.set_yscale("log")
         ax.axhline(10, color="grey", lw=0.8, ls="--")
