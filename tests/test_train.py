@@ -705,3 +705,53 @@ def test_mixed_team_sizes_store_each_episodes_size_and_resume_identically(tmp_pa
     assert np.array_equal(order, expected) and a["dataset_count"] == len(order)
     pol = load_policy(tmp_path / "straight" / "policy.pt")
     assert pol.metadata["trained_num_robots"] == [4, 7]
+
+
+def test_impairment_ranges_are_drawn_per_episode_and_bad_ones_named():
+    cfg = make_config(
+        {
+            "bf16": False,
+            "impairments": {"lidar_noise_std_m": [0.0, 0.2], "map_latency_steps": [0, 3],
+                            "packet_loss": 0.1},
+        }
+    )  # fmt: skip
+    drawn = [cfg.episode_impairments(e) for e in range(1, 201)]
+    assert drawn == [cfg.episode_impairments(e) for e in range(1, 201)]
+    sig = np.array([d["lidar_noise_std_m"] for d in drawn])
+    assert 0 <= sig.min() < 0.02 and 0.18 < sig.max() <= 0.2
+    assert {d["map_latency_steps"] for d in drawn} == {0, 1, 2, 3}
+    assert all(d["packet_loss"] == 0.1 for d in drawn)
+    assert load_config(SMOKE, ['impairments={"ray_dropout": [0, 0.3]}']).impairments == {
+        "ray_dropout": [0, 0.3]
+    }
+    for bad, match in (
+        ({"lidar_noise_std_m": [0.2, 0.1]}, "backwards"),
+        ({"ray_dropout": [0.0, 1.0]}, "ray_dropout"),
+        ({"packet_loss": [0.1, 0.6], "packet_loss_burst_steps": [1, 5]}, "bursts"),
+        ({"stops": [1, 2]}, "takes no range"),
+        ({"sigma": 0.1}, "unknown impairment"),
+        ("[1, 2]", "impairments"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            make_config({"bf16": False, "impairments": bad})
+    with pytest.raises(ValueError, match="bf16 = false"):
+        make_config({"impairments": {"packet_loss": [0.0, 0.3]}})
+
+
+@pytest.mark.slow
+def test_training_under_impairments_draws_them_per_episode_and_resumes_identically(tmp_path):
+    imp = '{"lidar_noise_std_m": [0.0, 0.2], "packet_loss": [0.1, 0.4], "message_latency_steps": [0, 2]}'
+    sets = ["bf16=false", f"impairments={imp}", "beta_every=1", "beta_decay=0.5"]
+    run(tmp_path / "straight", 3, sets=sets)
+    run(tmp_path / "split", 1, sets=sets)
+    run(tmp_path / "split", 3, resume=True, sets=sets)
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
+    b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
+    assert all(torch.equal(a["policy"][k], b["policy"][k]) for k in a["policy"])
+    cfg = load_config(SMOKE, sets)
+    history = json.loads(a["history"])
+    from bulletform.impairments import Impairments
+
+    drawn = [Impairments.from_any(cfg.episode_impairments(e)).changed() for e in (1, 2, 3)]
+    assert [h["impairments"] for h in history] == drawn
+    assert history[-1]["learner_share"] > 0  # the learner drove on the impaired links

@@ -194,17 +194,9 @@ class FormationEnvBase(gym.Env):
         self.start_radius = float(start_radius)  # m, radius of the random-start disc
         self.render_mode = render_mode
         self.render_size = render_size  # pixels of the square rgb_array image
-        self.impairments = Impairments.from_any(impairments, task.num_robots)
-        lidar_config = LidarConfig.from_any(lidar)
-        if self.impairments.lidar_noise_std_m is not None:
-            lidar_config = replace(lidar_config, noise_std_m=self.impairments.lidar_noise_std_m)
-        if self.impairments.ray_dropout is not None:
-            lidar_config = replace(lidar_config, dropout=self.impairments.ray_dropout)
-        if self.impairments.dead_rings:
-            if lidar_config.dead_rings:
-                raise ValueError("dead_rings given both in lidar and in impairments")
-            lidar_config = replace(lidar_config, dead_rings=self.impairments.dead_rings)
-        self.lidar = Lidar(lidar_config)
+        self._lidar_config = LidarConfig.from_any(lidar)  # before impairments change it
+        self.lidar = None
+        self._default_impairments = self._set_impairments(impairments, task.num_robots)
         self._faults: ImpairmentState | None = None  # this episode's, when impairments are on
         self._channel: Channel | None = None  # this episode's message links, when impaired
         self.landmark_mask = task.landmark_mask
@@ -270,10 +262,33 @@ class FormationEnvBase(gym.Env):
         a[self.landmark_mask] = 0.0
         return a
 
+    def _set_impairments(self, impairments, num_robots: int) -> Impairments:
+        """Check ``impairments``, make them the current ones and give the LIDAR their σ, dropout
+        and dead rings (a new :class:`Lidar` only when its configuration changes)."""
+        imp = Impairments.from_any(impairments, num_robots)
+        config = self._lidar_config
+        if imp.lidar_noise_std_m is not None:
+            config = replace(config, noise_std_m=imp.lidar_noise_std_m)
+        if imp.ray_dropout is not None:
+            config = replace(config, dropout=imp.ray_dropout)
+        if imp.dead_rings:
+            if config.dead_rings:
+                raise ValueError("dead_rings given both in lidar and in impairments")
+            config = replace(config, dead_rings=imp.dead_rings)
+        if self.lidar is None or self.lidar.config != config:
+            self.lidar = Lidar(config)
+        self.impairments = imp
+        return imp
+
     # ---- gym API ------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        pos, head = self._check_start(options or {})
+        options = dict(options or {})
+        # this episode's impairments: the option's, else the constructor's
+        self._set_impairments(
+            options.pop("impairments", self._default_impairments), self.num_robots
+        )
+        pos, head = self._check_start(options)
         if pos is None:
             mobile = sample_start(
                 self.np_random,
@@ -290,6 +305,7 @@ class FormationEnvBase(gym.Env):
         self.world.build(pos, head, self.landmark_mask)
         self.expert.reset()
         self._steps = 0
+        self._faults = self._channel = None
         if self.impairments.active:  # streams of their own: the env's other draws stay as without
             faults, links = self.np_random.bit_generator.seed_seq.spawn(2)
             imp, n = self.impairments, self.num_robots

@@ -17,6 +17,7 @@ import torch
 from bulletform.envs.factory import make_env
 from bulletform.learning.config import TrainConfig
 from bulletform.occupancy import blind_robots, landmarks_in_view
+from bulletform.policy.checkpoint import Policy
 from bulletform.policy.fast import FastPolicy
 from bulletform.policy.model import FormationPolicy, gso_to_edge_index
 
@@ -90,7 +91,8 @@ class Collector:
         cfg = self.cfg
         seed = episode_seed(cfg.seed, episode)
         env = self.env_of(cfg.episode_num_robots(episode))
-        obs, info = env.reset(seed=seed)
+        options = {"impairments": cfg.episode_impairments(episode)} if cfg.impairments else None
+        obs, info = env.reset(seed=seed, options=options)
         coin = np.random.default_rng([cfg.seed, episode, 1]).random()
         if coin < cfg.hidden_start_share:
             wanted, what = self._landmark_hidden, "a hidden landmark"
@@ -100,14 +102,18 @@ class Collector:
             return obs, info
         for k in range(HIDDEN_START_TRIES):
             if k:
-                obs, info = env.reset(seed=(seed + k * 7_919_111) % (2**31))
+                obs, info = env.reset(seed=(seed + k * 7_919_111) % (2**31), options=options)
             if wanted(info):
                 return obs, info
         raise RuntimeError(f"no start with {what} in {HIDDEN_START_TRIES} draws")
 
-    def _learner_actions(self, model, obs, fast: FastPolicy | None) -> np.ndarray:
+    def _learner_actions(self, model, obs, fast, info: dict) -> np.ndarray:
         """The learner's actions: ``fast`` (a :class:`FastPolicy` of the current weights, equal
-        to eval-mode eager within 1e-4) if given, else the eager model (bf16 runs)."""
+        to eval-mode eager within 1e-4, or under impaired messages a fast
+        :class:`~bulletform.policy.checkpoint.Policy` acting on those it holds) if given, else
+        the eager model (bf16 runs)."""
+        if "message_age" in info:
+            return fast.act(obs, message_age=info["message_age"])
         if fast is not None:
             return fast.act(obs["occupancy"], obs["gso"])
         model.eval()
@@ -136,6 +142,9 @@ class Collector:
         skipped = 0
         t = 0.0
         fast = None if cfg.bf16 else FastPolicy(model)  # the weights are fixed for the episode
+        if "message_age" in info:  # impaired links: the policy keeps features for old messages
+            fast = Policy(model, fast=True)
+            fast.reset(env.impairments.message_max_age_steps)
         for k in range(steps):
             expert = info["expert_action"]
             if k % stride == 0:
@@ -145,9 +154,10 @@ class Collector:
                     sink(obs["occupancy"], obs["gso"], expert)
                     samples += 1
             follow_expert = rng.random(n) < beta
-            if not follow_expert.all():
+            # a policy on impaired links runs every step: its kept features must not skip one
+            if not follow_expert.all() or isinstance(fast, Policy):
                 action = np.where(
-                    follow_expert[:, None], expert, self._learner_actions(model, obs, fast)
+                    follow_expert[:, None], expert, self._learner_actions(model, obs, fast, info)
                 )
             else:
                 action = expert
@@ -163,6 +173,7 @@ class Collector:
         return {
             "beta": beta,
             "num_robots": n,
+            "impairments": env.impairments.changed(),
             "length_s": t,
             "formation_error": wsum / len(window),
             "samples": samples,

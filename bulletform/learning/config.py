@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -122,6 +123,12 @@ class TrainConfig:
     ray_address: str = ""
     """an existing Ray cluster to run the workers on (e.g. ``auto`` on a cluster node, or
     ``ray://head:10001``); empty = start a local Ray with ``workers`` CPUs"""
+    impairments: dict = field(default_factory=dict)
+    """faults drawn per episode (``docs/impairments.md``): each field a value or a range
+    ``[low, high]`` drawn uniformly per episode (step counts as integers), by a generator of its
+    own ``(seed, episode, 3)``; e.g. ``{lidar_noise_std_m = [0.0, 0.2], packet_loss = [0.0,
+    0.4]}``. The labels stay the expert's on true positions and the updates use fresh messages:
+    communication faults shape the states visited. {} = none (the paper)"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -166,12 +173,14 @@ class TrainConfig:
             "workers": self.workers >= 0,
             "ray_address": not self.ray_address or self.workers > 0,
             "prior_data": not (self.prior_data and self.team_sizes),
+            "impairments": isinstance(self.impairments, dict),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
             raise ValueError(
                 f"impossible value for {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}"
             )
+        check_impairment_ranges(self.impairments, self.bf16, self.max_episode_s)
 
     def episode_num_robots(self, episode: int) -> int:
         """The team size of DAgger episode ``episode``: ``num_robots``, or with ``team_sizes`` one
@@ -181,6 +190,23 @@ class TrainConfig:
             return self.num_robots
         k = np.random.default_rng([self.seed, episode, 2]).integers(len(self.team_sizes))
         return int(self.team_sizes[k])
+
+    def episode_impairments(self, episode: int) -> dict:
+        """The impairments of DAgger episode ``episode``: each range drawn uniformly (integers
+        for integer fields) by ``default_rng([seed, episode, 3])``, in the fields' order."""
+        rng = np.random.default_rng([self.seed, episode, 3])
+        out = {}
+        for name in sorted(self.impairments):
+            value = self.impairments[name]
+            if _is_range(value):
+                lo, hi = value
+                if isinstance(lo, int) and isinstance(hi, int):
+                    out[name] = int(rng.integers(lo, hi + 1))
+                else:
+                    out[name] = float(rng.uniform(lo, hi))
+            else:
+                out[name] = value
+        return out
 
     def beta(self, episode: int) -> float:
         """Probability of following the expert in episode ``episode`` (1-based), paper sec. 4.4."""
@@ -212,6 +238,55 @@ class TrainConfig:
             ):
                 docs[a.target.id] = b.value.value
         return docs
+
+
+def _is_range(value) -> bool:
+    return (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    )
+
+
+RANGED = (
+    "lidar_noise_std_m",
+    "ray_dropout",
+    "spurious_rate",
+    "map_latency_steps",
+    "wheel_noise_std_mps",
+    "wheel_bias_std_mps",
+    "packet_loss",
+    "packet_loss_burst_steps",
+    "message_latency_steps",
+)  # the impairments a training range may draw
+
+
+def check_impairment_ranges(ranges: dict, bf16: bool, duration_s: float) -> None:
+    """``ValueError`` naming ``impairments.<field>`` for an unknown field, a reversed range, or
+    an end of a range that is no valid impairment; communication faults need the fp32 learner."""
+    from bulletform.impairments import Impairments
+
+    for name, value in ranges.items():
+        if _is_range(value):
+            if value[1] < value[0]:
+                raise ValueError(f"impairments.{name}: range {value} runs backwards")
+            if name not in RANGED:
+                raise ValueError(f"impairments.{name} takes no range; ranges: {', '.join(RANGED)}")
+    ranged = [k for k, v in ranges.items() if _is_range(v)]
+    for ends in itertools.product((0, 1), repeat=len(ranged)):  # every corner of the box
+        point = dict(ranges)
+        point.update({k: ranges[k][e] for k, e in zip(ranged, ends, strict=True)})
+        Impairments.from_any(point, duration_s=duration_s)
+    comm = any(
+        (max(v) if _is_range(v) else v) > 0
+        for k, v in ranges.items()
+        if k in ("packet_loss", "message_latency_steps")
+    )
+    if comm and bf16:
+        raise ValueError(
+            "impairments: communication faults need bf16 = false (the fp32 learner acts on the "
+            "messages it holds)"
+        )
 
 
 def parse_team_sizes(name: str, value) -> tuple[int, ...]:
@@ -251,6 +326,17 @@ def parse_team_sizes(name: str, value) -> tuple[int, ...]:
 def _coerce(name: str, value, typ):
     if name == "team_sizes":
         return parse_team_sizes(name, value)
+    if name == "impairments":
+        if isinstance(value, str):
+            import json
+
+            try:
+                value = json.loads(value)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"config key 'impairments': not JSON ({exc})") from None
+        if not isinstance(value, dict):
+            raise ValueError(f"config key 'impairments': expected a table, got {value!r}")
+        return value
     if typ is bool:
         if isinstance(value, bool):
             return value
