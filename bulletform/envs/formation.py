@@ -38,7 +38,7 @@ class FormationEnv(FormationEnvBase):
     paper's) for N <= 20 and 5·√(N/20) m above, which keeps the density of 20 robots in 5 m
     (``envs.base.start_radius_for``); a team that cannot be placed raises ``ValueError`` naming N,
     the radius and the spacing. Headings uniform in [0, 2π). ``reset(options={"positions": (N, 2), "headings": (N,)})``
-    overrides either.
+    overrides either; ``options={"impairments": {...}}`` sets that episode's impairments.
 
     ## Episode End
     Never terminates; truncation by ``max_episode_steps`` (1200 = 60 s when made with ``gymnasium.make``).
