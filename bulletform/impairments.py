@@ -19,12 +19,14 @@ from bulletform.occupancy import occupancy_maps
 
 
 @dataclass(frozen=True)
-class RobotStop:
-    """Robot ``robot``'s motors die at ``at_s`` seconds: it stays where it stops, an obstacle
-    and a member of the team (its Gabriel edges still count in the formation error)."""
+class RobotEvent:
+    """Something happens to robot ``robot`` at ``at_s`` seconds (a stop, a removal, a join)."""
 
     robot: int
     at_s: float
+
+
+RobotStop = RobotEvent  # the name of the first kind of event
 
 
 @dataclass(frozen=True)
@@ -46,8 +48,15 @@ class Impairments:
     """Gaussian noise added to every commanded wheel speed, each step, m/s"""
     wheel_bias_std_mps: float = 0.0
     """a constant offset per robot and wheel, drawn at reset, Gaussian with this spread, m/s"""
-    stops: tuple[RobotStop, ...] = field(default=())
-    """robots whose motors die, and when (``[{robot = 2, at_s = 30.0}]`` in TOML)"""
+    stops: tuple[RobotEvent, ...] = field(default=())
+    """robots whose motors die, and when (``[{robot = 2, at_s = 30.0}]`` in TOML): each stays
+    where it stops, an obstacle and a member of the team (its edges still count in E_g/d*)"""
+    removals: tuple[RobotEvent, ...] = field(default=())
+    """robots taken out of the team at a time (triangulation): gone from the world, the Gabriel
+    graph and E_g/d*, which is then taken over the robots present"""
+    joins: tuple[RobotEvent, ...] = field(default=())
+    """robots absent from the start that join at a time (triangulation), placed at rest d*
+    beyond the team's farthest robot from its centroid, in a direction drawn at random"""
     packet_loss: float = 0.0
     """share of the GNN's neighbour messages lost (each directed Gabriel link, each step)"""
     packet_loss_burst_steps: float = 0.0
@@ -76,8 +85,9 @@ class Impairments:
             kw = dict(value)
             if "dead_rings" in kw:
                 kw["dead_rings"] = _int_tuple("dead_rings", kw["dead_rings"])
-            if "stops" in kw:
-                kw["stops"] = tuple(_stop(k, s) for k, s in enumerate(kw["stops"]))
+            for name in ("stops", "removals", "joins"):
+                if name in kw:
+                    kw[name] = tuple(_event(name, k, s) for k, s in enumerate(kw[name]))
             out = cls(**kw)
         else:
             raise TypeError(
@@ -129,16 +139,29 @@ class Impairments:
             )
         if any(not 0 <= r < 16 for r in self.dead_rings):
             raise ValueError(f"impairments.dead_rings must lie in 0..15, got {self.dead_rings}")
-        for s in self.stops:
-            if num_robots is not None and not 0 <= s.robot < num_robots:
-                raise ValueError(
-                    f"impairments.stops: robot {s.robot} out of range for {num_robots} robots"
-                )
-            if s.at_s < 0 or (duration_s is not None and s.at_s > duration_s):
-                raise ValueError(
-                    f"impairments.stops: robot {s.robot} stops at {s.at_s} s, outside the "
-                    f"episode [0, {duration_s}] s"
-                )
+        named = []
+        for name in ("stops", "removals", "joins"):
+            for s in getattr(self, name):
+                named.append(s.robot)
+                if num_robots is not None and not 0 <= s.robot < num_robots:
+                    raise ValueError(
+                        f"impairments.{name}: robot {s.robot} out of range for {num_robots} robots"
+                    )
+                if s.at_s < 0 or (duration_s is not None and s.at_s > duration_s):
+                    raise ValueError(
+                        f"impairments.{name}: robot {s.robot} at {s.at_s} s, outside the "
+                        f"episode [0, {duration_s}] s"
+                    )
+        if len(named) != len(set(named)):
+            raise ValueError(
+                "impairments: a robot may appear once in stops, removals and joins together"
+            )
+        gone = len(self.removals) + len(self.joins)
+        if num_robots is not None and gone and num_robots - gone < 2:
+            raise ValueError(
+                f"impairments.removals/joins: {gone} of {num_robots} robots absent at some time "
+                "would leave fewer than 2"
+            )
 
     @property
     def active(self) -> bool:
@@ -157,7 +180,8 @@ class Impairments:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["dead_rings"] = list(self.dead_rings)
-        d["stops"] = [asdict(s) for s in self.stops]
+        for name in ("stops", "removals", "joins"):
+            d[name] = [asdict(s) for s in getattr(self, name)]
         return d
 
 
@@ -169,17 +193,17 @@ def _int_tuple(name: str, value) -> tuple[int, ...]:
     return tuple(value)
 
 
-def _stop(k: int, s) -> RobotStop:
-    if isinstance(s, RobotStop):
+def _event(name: str, k: int, s) -> RobotEvent:
+    if isinstance(s, RobotEvent):
         return s
     if not isinstance(s, dict) or set(s) != {"robot", "at_s"}:
-        raise ValueError(f"impairments.stops[{k}] must be {{robot = i, at_s = t}}, got {s!r}")
+        raise ValueError(f"impairments.{name}[{k}] must be {{robot = i, at_s = t}}, got {s!r}")
     robot, at_s = s["robot"], s["at_s"]
     if not isinstance(robot, int) or isinstance(robot, bool):
-        raise ValueError(f"impairments.stops[{k}].robot must be an integer, got {robot!r}")
+        raise ValueError(f"impairments.{name}[{k}].robot must be an integer, got {robot!r}")
     if not isinstance(at_s, (int, float)) or isinstance(at_s, bool):
-        raise ValueError(f"impairments.stops[{k}].at_s must be a number, got {at_s!r}")
-    return RobotStop(robot, float(at_s))
+        raise ValueError(f"impairments.{name}[{k}].at_s must be a number, got {at_s!r}")
+    return RobotEvent(robot, float(at_s))
 
 
 class ImpairmentState:
@@ -207,6 +231,36 @@ class ImpairmentState:
         else:
             self._maps.append(maps)
         return self._maps[0]
+
+
+def present(imp: Impairments, num_robots: int, time_s: float) -> np.ndarray:
+    """``bool (N,)``: robots in the team at ``time_s`` (not yet removed, already joined)."""
+    out = np.ones(num_robots, bool)
+    for s in imp.removals:
+        if time_s >= s.at_s - 1e-9:
+            out[s.robot] = False
+    for s in imp.joins:
+        if time_s < s.at_s - 1e-9:
+            out[s.robot] = False
+    return out
+
+
+def join_position(
+    positions: np.ndarray, present_mask: np.ndarray, d_star: float, rng: np.random.Generator
+) -> tuple[np.ndarray, float]:
+    """Where a joining robot appears: d* beyond the present robot farthest from their centroid,
+    in a uniform direction from it, with a uniform heading. Every present robot is then at
+    least d* away."""
+    p = positions[present_mask]
+    centre = p.mean(0)
+    reach = np.linalg.norm(p - centre, axis=1).max() + d_star
+    angle, heading = rng.uniform(0, 2 * np.pi, 2)
+    return centre + reach * np.array([np.cos(angle), np.sin(angle)]), float(heading)
+
+
+def event_times(imp: Impairments) -> list[float]:
+    """The times of every robot event (stops, removals, joins), sorted."""
+    return sorted(s.at_s for s in (*imp.stops, *imp.removals, *imp.joins))
 
 
 def stopped(imp: Impairments, num_robots: int, time_s: float) -> np.ndarray:

@@ -314,3 +314,74 @@ def test_impairment_lidar_noise_and_dropout_are_the_lidars_own():
     for bad in ({"lidar_noise_std_m": -0.1}, {"ray_dropout": 1.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             Impairments.from_any(bad)
+
+
+# ---- robots removed and joining ---------------------------------------------------------
+@pytest.mark.parametrize(
+    "bad, match",
+    [
+        ({"removals": [{"robot": 1, "at_s": 1.0}], "stops": [{"robot": 1, "at_s": 2.0}]}, "once"),
+        (
+            {
+                "removals": [{"robot": k, "at_s": 1.0} for k in range(2)],
+                "joins": [{"robot": 2, "at_s": 1.0}],
+            },
+            "fewer than 2",
+        ),  # fmt: skip
+        ({"joins": [{"robot": 9, "at_s": 1.0}]}, "robot 9 out of range"),
+        ({"removals": [{"robot": 0}]}, r"removals\[0\]"),
+    ],
+)
+def test_bad_robot_events_are_named(bad, match):
+    with pytest.raises(ValueError, match=match):
+        Impairments.from_any(bad, num_robots=4)
+
+
+def test_a_joining_robot_appears_beyond_the_team():
+    from bulletform.impairments import join_position
+
+    rng = np.random.default_rng(0)
+    pos = rng.uniform(-3, 3, (8, 2))
+    mask = np.ones(8, bool)
+    mask[5] = False  # the one joining: its old position does not count
+    for _ in range(50):
+        xy, heading = join_position(pos, mask, 2.0, rng)
+        assert np.linalg.norm(pos[mask] - xy, axis=1).min() >= 2.0 - 1e-9
+        assert 0 <= heading < 2 * np.pi
+
+
+@pytest.mark.slow
+def test_removed_robots_leave_the_graph_and_the_error_and_joiners_enter_it():
+    from bulletform.envs.formation import FormationEnv
+    from bulletform.tasks import Triangulation
+
+    imp = {"removals": [{"robot": 2, "at_s": 0.5}], "joins": [{"robot": 4, "at_s": 1.0}]}
+    env = FormationEnv(num_robots=5, lidar={"noise_std_m": 0.0}, impairments=imp)
+    try:
+        obs, info = env.reset(seed=11)
+        seen = []
+        for _ in range(30):
+            before = info["positions"].copy()
+            obs, _, _, _, info = env.step(info["expert_action"])
+            seen.append((info["time"], info["present"].copy(), obs, info, before))
+    finally:
+        env.close()
+    by_hand = Triangulation(5).formation_error  # the present robots' error, independently
+    for t, here, o, i, _ in seen:
+        want = [True, True, t < 0.5 + 1e-9, True, t > 1.0 + 1e-9]
+        assert here.tolist() == want, t
+        gone = np.flatnonzero(~here)
+        assert o["gso"][gone].sum() == 0 and o["gso"][:, gone].sum() == 0
+        assert np.all(i["expert_action"][gone] == 0)
+        assert all(k not in e for e in i["edges"].tolist() for k in gone)
+        p = i["positions"][here]
+        assert i["formation_error"] == pytest.approx(by_hand(p), rel=1e-12)
+        assert np.abs(i["positions"][gone]).min() > 1000  # parked far away
+    t_join, _, o_join, i_join, before = next(s for s in seen if s[1][4])
+    others = np.delete(i_join["positions"], [2, 4], axis=0)
+    assert np.linalg.norm(others - i_join["positions"][4], axis=1).min() > 1.9  # at the edge
+    assert o_join["gso"][4].sum() >= 1  # it has neighbours at once
+    with pytest.raises(ValueError, match="triangulation task only"):
+        import gymnasium as gym
+
+        gym.make("bulletform/LineFormation-v0", impairments=imp)

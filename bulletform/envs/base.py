@@ -24,6 +24,8 @@ from bulletform.impairments import (
     Channel,
     Impairments,
     ImpairmentState,
+    join_position,
+    present,
     spurious_maps,
     stopped,
 )
@@ -155,6 +157,9 @@ class OccupancyMaps(np.ndarray):
         return np.asarray(self).__reduce__()
 
 
+PARK_M = np.array([1.0e4, 1.0e4])  # where a robot out of the team waits, far beyond any LIDAR
+
+
 class FormationEnvBase(gym.Env):
     """Common machinery; see :class:`~bulletform.envs.formation.FormationEnv` for the user's manual."""
 
@@ -197,6 +202,7 @@ class FormationEnvBase(gym.Env):
         self._lidar_config = LidarConfig.from_any(lidar)  # before impairments change it
         self.lidar = None
         self._default_impairments = self._set_impairments(impairments, task.num_robots)
+        self._present = np.ones(task.num_robots, bool)  # robots in the team now
         self._faults: ImpairmentState | None = None  # this episode's, when impairments are on
         self._channel: Channel | None = None  # this episode's message links, when impaired
         self.landmark_mask = task.landmark_mask
@@ -266,6 +272,8 @@ class FormationEnvBase(gym.Env):
         """Check ``impairments``, make them the current ones and give the LIDAR their σ, dropout
         and dead rings (a new :class:`Lidar` only when its configuration changes)."""
         imp = Impairments.from_any(impairments, num_robots)
+        if (imp.removals or imp.joins) and self.task.name != "triangulation":
+            raise ValueError("impairments.removals/joins: the triangulation task only")
         config = self._lidar_config
         if imp.lidar_noise_std_m is not None:
             config = replace(config, noise_std_m=imp.lidar_noise_std_m)
@@ -313,15 +321,33 @@ class FormationEnvBase(gym.Env):
             self._channel = (
                 Channel(imp, np.random.default_rng(links), n) if imp.communication else None
             )
+        self._present = present(self.impairments, self.num_robots, 0.0)
+        for k in np.flatnonzero(~self._present):  # joins later: parked far away until then
+            self.world.place(int(k), *PARK_M + np.array([3.0 * k, 0.0]), 0.0)
         return self._observe()
+
+    def _robot_events(self) -> None:
+        """Removals and joins due by now (``impairments``): out of the world, or into the team."""
+        now = present(self.impairments, self.num_robots, self._steps * self.dt)
+        for k in np.flatnonzero(self._present & ~now):
+            self.world.place(int(k), *PARK_M + np.array([3.0 * k, 0.0]), 0.0)
+        for k in np.flatnonzero(~self._present & now):
+            pos, _ = self.world.poses()
+            xy, heading = join_position(pos, self._present, self.d_star, self._faults.rng)
+            self.world.place(int(k), float(xy[0]), float(xy[1]), heading)
+            self._present[k] = True
+        self._present = now
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         a = self._check_action(action)
+        if self._faults is not None and (self.impairments.removals or self.impairments.joins):
+            self._robot_events()
         wheels = a * self.max_wheel_speed
         if self._faults is not None:
             wheels = self._faults.wheels(wheels, self._steps * self.dt)
+            wheels[~self._present] = 0.0
         self.world.set_wheel_speeds(wheels)
         if self.observe:  # the LIDAR's random draws overlap the physics (same numbers)
             self.lidar.prefetch_draws(self.np_random, self.num_robots)
@@ -332,12 +358,22 @@ class FormationEnvBase(gym.Env):
 
     def _observe(self):
         pos, head = self.world.poses()
-        edges = gabriel_edges(pos)
+        if self._present.all():
+            edges = gabriel_edges(pos)
+            error = self.task.formation_error(pos, gabriel=edges)
+            expert = self.expert(pos, head, self.landmark_mask, error, gabriel=edges)
+        else:  # robots removed or yet to join: the team is the robots present
+            idx = np.flatnonzero(self._present)
+            local = gabriel_edges(pos[idx])
+            edges = idx[local]
+            error = self.task.formation_error(pos[idx], gabriel=local)
+            expert = np.zeros((self.num_robots, 2), np.float32)
+            expert[idx] = self.expert(
+                pos[idx], head[idx], self.landmark_mask[idx], error, gabriel=local
+            )
         gso = np.zeros((self.num_robots, self.num_robots), dtype=np.float32)
         gso[edges[:, 0], edges[:, 1]] = 1.0
         gso[edges[:, 1], edges[:, 0]] = 1.0
-        error = self.task.formation_error(pos, gabriel=edges)
-        expert = self.expert(pos, head, self.landmark_mask, error, gabriel=edges)
         if self.observe:
             maps = self.lidar.occupancy_maps(
                 self.world.client,
@@ -368,6 +404,8 @@ class FormationEnvBase(gym.Env):
         }
         if self.impairments.stops:
             info["stopped"] = stopped(self.impairments, self.num_robots, info["time"])
+        if self.impairments.removals or self.impairments.joins:
+            info["present"] = self._present.copy()
         if self._channel is not None:
             info["message_age"] = self._channel.step(self._steps, edges)
         return {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}, info

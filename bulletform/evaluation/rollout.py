@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from bulletform.envs.factory import make_env  # noqa: F401  (re-exported: older imports)
+from bulletform.impairments import event_times
 from bulletform.metrics import recovery_time, summarize
 from bulletform.occupancy import landmarks_in_view
 from bulletform.recording import EpisodeRecorder
@@ -113,10 +114,11 @@ def run_trial(
             start_positions=np.round(start, 3).tolist(),
             final_positions=np.round(info["positions"], 3).tolist(),
         )
-        stops = env.impairments.stops
-        if stops and max(s.at_s for s in stops) <= times[-1]:
-            last = max(s.at_s for s in stops)  # the others re-form around the stopped robots
-            out["recovery_s_10"] = recovery_time(np.array(times), np.array(errors), last, 0.10)
+        events = event_times(env.impairments)  # robots stopped, removed or joined
+        if events and events[-1] <= times[-1]:  # the team re-forms after the last of them
+            out["recovery_s_10"] = recovery_time(
+                np.array(times), np.array(errors), events[-1], 0.10
+            )
         if handover is not None:
             out["handover_error"] = float(handover[0])
             out["handover_positions"] = np.round(handover[1], 3).tolist()

@@ -167,6 +167,19 @@ class World:
                 physicsClientId=self.client,
             )
 
+    def place(self, k: int, x: float, y: float, heading: float) -> None:
+        """Move robot ``k`` to axle centre ``(x, y)`` m, heading rad, at rest (a robot joining
+        the team, or one taken out of it)."""
+        c, s = np.cos(heading), np.sin(heading)
+        ox, oy, oz = self.com_offsets[k]
+        com = [x + c * ox - s * oy, y + s * ox + c * oy, WHEEL_RADIUS_M + oz]
+        q = p.getQuaternionFromEuler([0, 0, float(heading)])
+        body = self.robots[k]
+        p.resetBasePositionAndOrientation(body, com, q, physicsClientId=self.client)
+        p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+        for joint in range(p.getNumJoints(body, physicsClientId=self.client)):
+            p.resetJointState(body, joint, 0.0, 0.0, physicsClientId=self.client)
+
     def step(self) -> None:
         """Advance one control period."""
         for _ in range(self.substeps):
