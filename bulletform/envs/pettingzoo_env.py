@@ -2,7 +2,9 @@
 
 Agents ``robot_0 … robot_{M-1}`` are the mobile robots. Each agent observes its own occupancy map
 and its row of the GSO (over all N robots, landmarks included); it acts with its own ``[u_L, u_R]``.
-Every agent gets the team reward ``-formation_error``.
+Every agent gets the team reward ``-formation_error``. With ``impairments``, each agent's info
+also holds its row of ``message_age`` (how old the newest message it holds from each robot is),
+and whether it is ``stopped`` or ``present``, when the env reports them.
 """
 
 from __future__ import annotations
@@ -59,12 +61,23 @@ class FormationParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._steps = 0
         # PettingZoo passes arbitrary options; the env itself rejects keys it does not know
-        known = {k: v for k, v in (options or {}).items() if k in ("positions", "headings")}
+        keys = ("positions", "headings", "impairments")
+        known = {k: v for k, v in (options or {}).items() if k in keys}
         obs, info = self.env.reset(seed=seed, options=known)
-        return self._split(obs), {
-            a: {"expert_action": info["expert_action"][i]}
-            for a, i in zip(self.agents, self.mobile, strict=True)
-        }
+        return self._split(obs), self._infos(info)
+
+    def _infos(self, info: dict) -> dict:
+        """Each agent's share of the env's info: its expert action and, when the env reports
+        them (impairments), its row of ``message_age`` and its ``stopped`` / ``present`` flag."""
+        out = {}
+        for a, i in zip(self.agents, self.mobile, strict=True):
+            out[a] = {"expert_action": info["expert_action"][i]}
+            if "message_age" in info:
+                out[a]["message_age_row"] = info["message_age"][i]
+            for key in ("stopped", "present"):
+                if key in info:
+                    out[a][key] = bool(info[key][i])
+        return out
 
     def step(self, actions):
         act = np.zeros((self.n, 2), np.float32)
@@ -75,10 +88,7 @@ class FormationParallelEnv(ParallelEnv):
         trunc = self._steps >= self.max_steps
         out = self._split(obs)
         rewards = {a: float(reward) for a in self.agents}
-        infos = {
-            a: {"expert_action": info["expert_action"][i]}
-            for a, i in zip(self.agents, self.mobile, strict=True)
-        }
+        infos = self._infos(info)
         terms = {a: False for a in self.agents}
         truncs = {a: trunc for a in self.agents}
         if trunc:
