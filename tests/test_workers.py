@@ -99,6 +99,19 @@ def test_one_and_two_workers_give_the_in_process_run(tmp_path, local_ray):
     _same_run(tmp_path / "k0", tmp_path / "mixed")
 
 
+def test_mixed_team_sizes_and_impairments_on_two_workers_give_the_in_process_run(
+    tmp_path, local_ray
+):
+    sets = ["team_sizes=[4, 6]", 'impairments={"packet_loss": [0.0, 0.3], "map_latency_steps": 1}']
+    _train(tmp_path / "k0", 4, sets)
+    _train(tmp_path / "k2", 4, [*sets, "workers=2"])
+    ca, cb = (torch.load(tmp_path / d / "checkpoint.pt", weights_only=True) for d in ("k0", "k2"))
+    assert all(torch.equal(ca["policy"][k], cb["policy"][k]) for k in ca["policy"])
+    for rel in ("sizes.bin", "n4/maps.bin", "n6/maps.bin", "n6/actions.bin"):
+        a, b = (tmp_path / d / "dataset" / rel for d in ("k0", "k2"))
+        assert a.read_bytes() == b.read_bytes(), rel
+
+
 def test_a_dead_worker_is_replaced_and_its_episode_rerun(tmp_path, local_ray):
     from bulletform.learning.collect import Collector, collect_episode
     from bulletform.learning.workers import RayCollectors
