@@ -1,55 +1,118 @@
-"""Where a closed-loop step goes: 100 steps of the shipped triangulation policy with N = 9 under
-pyinstrument (``pip install pyinstrument``). ``--lidar-source FILE`` swaps in another lidar.py
-(e.g. ``git show 955ce70:bulletform/sim/lidar.py > /tmp/old_lidar.py``; one that imports
-modules since changed needs those too) for a before/after.
+"""Where a closed-loop step goes: the shipped triangulation policy (or the expert, LIDAR off) for
+``--steps`` steps at ``--num-robots``, with each stage timed (LIDAR maps, physics, policy,
+Gabriel graph and expert, the rest) and the functions taking the most time of their own under
+cProfile. ``--lidar-source FILE`` swaps in another lidar.py for a before/after (e.g.
+``git show 955ce70:bulletform/sim/lidar.py > /tmp/old_lidar.py``).
 
-    python bench/profile_closed_loop.py [--lidar-source FILE] > bench/profile_after.txt
+    python bench/profile_closed_loop.py --num-robots 20 > bench/profile_closed_loop_n20.txt
 """
 
 import argparse
+import cProfile
 import importlib.util
 import inspect
+import io
+import os
+import pstats
 import sys
 import time
 
-from pyinstrument import Profiler
+import torch
 
+from bulletform.cli.bench import _time_calls
 from bulletform.envs import FormationEnv
+from bulletform.envs import base as env_base
+from bulletform.machine import cpu_isa, cpu_model
 from bulletform.policy.checkpoint import load_policy
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+ap.add_argument("--num-robots", type=int, default=20, help="team size (default 20)")
+ap.add_argument("--steps", type=int, default=100, help="profiled control steps (default 100)")
+ap.add_argument("--controller", choices=["learned", "expert"], default="learned")
 ap.add_argument("--lidar-source", default=None, help="path of an older bulletform/sim/lidar.py")
-ap.add_argument("--steps", type=int, default=100)
+ap.add_argument("--top", type=int, default=25, help="cProfile rows to print")
 args = ap.parse_args()
+if args.num_robots < 2 or args.steps < 1:
+    ap.error("--num-robots must be >= 2 and --steps >= 1")
 
-env = FormationEnv(num_robots=9)
+learned = args.controller == "learned"
+env = FormationEnv(num_robots=args.num_robots, observe=learned, expert="paper")
 if args.lidar_source:
     spec = importlib.util.spec_from_file_location("other_lidar", args.lidar_source)
     mod = importlib.util.module_from_spec(spec)
     sys.modules["other_lidar"] = mod
     spec.loader.exec_module(mod)
     other = mod.Lidar(mod.LidarConfig())
-
     takes_boxes = "boxes" in inspect.signature(other.occupancy_maps).parameters
 
     class _Adapter:  # versions before 955ce70 took no bounding boxes
+        config = other.config
+
         def occupancy_maps(self, client, pos, head, rng, ground, boxes=None):
             extra = (boxes,) if takes_boxes else ()
             return other.occupancy_maps(client, pos, head, rng, ground, *extra)
 
+        def prefetch_draws(self, rng, n):
+            pass
+
     env.lidar = _Adapter()
-policy = load_policy("triangulation", fast=True)
+policy = load_policy("triangulation", fast=True) if learned else None
 obs, info = env.reset(seed=0)
-for _ in range(10):
-    obs, *_ = env.step(policy.act(obs))
-prof = Profiler(interval=0.002)
-prof.start()
+for _ in range(10):  # warm up (numba, torch kernels)
+    obs, _, _, _, info = env.step(policy.act(obs) if learned else info["expert_action"])
+
+stages = {
+    "LIDAR maps": _time_calls(env.lidar, "occupancy_maps"),
+    "physics (World.step)": _time_calls(env.world, "step"),
+    "poses (World.poses)": _time_calls(env.world, "poses"),
+    "wheel commands": _time_calls(env.world, "set_wheel_speeds"),
+    "expert labels": _time_calls(env, "expert"),
+}
+graph = [0.0]
+plain_gabriel = env_base.gabriel_edges
+
+
+def timed_gabriel(*a, **k):
+    t = time.perf_counter()
+    try:
+        return plain_gabriel(*a, **k)
+    finally:
+        graph[0] += time.perf_counter() - t
+
+
+env_base.gabriel_edges = timed_gabriel
+stages["Gabriel graph"] = graph
+if learned:
+    stages["policy (Policy.act)"] = _time_calls(policy, "act")
+prof = cProfile.Profile()
 t = time.perf_counter()
+prof.enable()
 for _ in range(args.steps):
-    obs, *_ = env.step(policy.act(obs))
+    obs, _, _, _, info = env.step(policy.act(obs) if learned else info["expert_action"])
+prof.disable()
 elapsed = time.perf_counter() - t
-prof.stop()
+env.close()
+
+ms = 1e3 * elapsed / args.steps
 print(
-    f"lidar: {args.lidar_source or 'current'}; {1e3 * elapsed / args.steps:.1f} ms per closed-loop step"
+    f"{args.controller} closed loop, N = {args.num_robots}, {args.steps} steps: {ms:.1f} ms per "
+    f"step, {env.dt * 1e3 / ms:.2f} sim s per wall s (under cProfile, which adds its overhead)"
 )
-print(prof.output_text(unicode=False, color=False))
+print(
+    f"CPU: {cpu_model()} / {cpu_isa()}, {os.cpu_count()} cores, torch threads "
+    f"{torch.get_num_threads()}; lidar: {args.lidar_source or 'current'}"
+)
+print()
+print("| stage | ms per step | share |")
+print("|---|---|---|")
+rest = elapsed
+for name, spent in stages.items():
+    rest -= spent[0]
+    print(f"| {name} | {1e3 * spent[0] / args.steps:.2f} | {100 * spent[0] / elapsed:.0f} % |")
+print(
+    f"| the rest (Python, env bookkeeping) | {1e3 * rest / args.steps:.2f} | {100 * rest / elapsed:.0f} % |"
+)
+print()
+buf = io.StringIO()
+pstats.Stats(prof, stream=buf).sort_stats("tottime").print_stats(args.top)
+print(buf.getvalue())

@@ -245,9 +245,9 @@ def _team_observation(n: int, steps: int = 20) -> tuple[np.ndarray, np.ndarray]:
         env.close()
 
 
-def bench_closed_loop(steps: int, repeats: int) -> dict:
+def bench_closed_loop(steps: int, repeats: int, sizes=(5, 9, 20, 50)) -> dict:
     """Simulated seconds per wall second over ``steps`` control steps from the same start, the
-    median of ``repeats`` runs per N and controller (each run in a fresh environment)."""
+    median of ``repeats`` runs per N (``sizes``) and controller (each in a fresh environment)."""
     from bulletform.envs import FormationEnv
     from bulletform.policy.checkpoint import Policy, load_policy
     from bulletform.policy.model import FormationPolicy
@@ -268,7 +268,7 @@ def bench_closed_loop(steps: int, repeats: int) -> dict:
         "expert_physics_bound_sim_s_per_wall_s": {},
         "runs": {},  # every run's rate, "<key>/<N>" -> list (the machine's noise, in the open)
     }
-    for n in (5, 9, 20):
+    for n in sizes:
         for key, observe in (("sim_s_per_wall_s", True), ("expert_sim_s_per_wall_s", False)):
             rates, physics = [], []
             for _ in range(repeats):
@@ -330,6 +330,13 @@ def main(argv=None) -> int:
         "--loop-repeats", type=int, default=3, help="closed-loop runs per N and controller (median)"
     )
     ap.add_argument(
+        "--loop-sizes",
+        type=int,
+        nargs="+",
+        default=[5, 9, 20, 50],
+        help="team sizes of the closed-loop section (default 5 9 20 50)",
+    )
+    ap.add_argument(
         "--dataset-records",
         type=int,
         default=800_000,
@@ -380,7 +387,7 @@ def main(argv=None) -> int:
         "env_step": lambda: bench_env_step(args.steps),
         "gabriel": lambda: bench_gabriel(args.reps),
         "policy": lambda: bench_policy(args.reps),
-        "closed_loop": lambda: bench_closed_loop(args.steps, args.loop_repeats),
+        "closed_loop": lambda: bench_closed_loop(args.steps, args.loop_repeats, args.loop_sizes),
         "dataset": lambda: bench_dataset(args.dataset_records, args.dataset_batches),
         "training": lambda: bench_training(args.training_updates, args.training_quick),
     }
@@ -507,7 +514,7 @@ def _rows(res: dict) -> list[tuple[str, str, str]]:
                 f"expert {C['expert_sim_s_per_wall_s'][n]:.2f}; runs {_span(C, 'sim_s_per_wall_s', n)}"
                 f" and {_span(C, 'expert_sim_s_per_wall_s', n)}",
             )
-            for n in ("5", "9", "20")
+            for n in C["sim_s_per_wall_s"]
         ],
         *[
             (
@@ -516,7 +523,7 @@ def _rows(res: dict) -> list[tuple[str, str, str]]:
                 f"per control step in stepSimulation; bound "
                 f"{C['expert_physics_bound_sim_s_per_wall_s'][n]:.2f} sim s / wall s",
             )
-            for n in ("5", "9", "20")
+            for n in C["expert_physics_ms_per_step"]
         ],
         *[
             (
