@@ -40,6 +40,7 @@ class EpisodeRecord:
     landmark_mask: np.ndarray  # (N,) bool
     edges: np.ndarray  # (sum E_k, 2) Gabriel edges, concatenated over steps
     edge_offsets: np.ndarray  # (T + 1,)
+    impairments: str = ""  # JSON of the env's impairments (their non-default fields); "" = none
 
     def edges_at(self, k: int) -> np.ndarray:
         return self.edges[self.edge_offsets[k] : self.edge_offsets[k + 1]]
@@ -59,6 +60,7 @@ class EpisodeRecord:
             landmark_mask=self.landmark_mask,
             edges=self.edges.astype(np.int16 if self.positions.shape[1] < 32000 else np.int32),
             edge_offsets=self.edge_offsets,
+            impairments=self.impairments,
         )
 
     @classmethod
@@ -73,6 +75,8 @@ class EpisodeRecord:
                         f"{path}: episode record version {int(z['version'])}, expected {FORMAT_VERSION}"
                     )
                 data = {k: z[k] for k in _KEYS if k != "version"}
+                # optional: records from before impairments existed have none
+                data["impairments"] = str(z["impairments"]) if "impairments" in z.files else ""
         except (zipfile.BadZipFile, EOFError, OSError) as exc:
             raise ValueError(f"{path}: truncated or unreadable episode record ({exc})") from exc
         data["task"] = str(data["task"])
@@ -85,8 +89,11 @@ class EpisodeRecord:
 class EpisodeRecorder:
     """Accumulates steps; ``finish()`` returns an :class:`EpisodeRecord`."""
 
-    def __init__(self, task: str, d_star: float, dt: float, landmark_mask: np.ndarray):
+    def __init__(
+        self, task: str, d_star: float, dt: float, landmark_mask: np.ndarray, impairments: str = ""
+    ):
         self.meta = (task, d_star, dt, np.asarray(landmark_mask, dtype=bool))
+        self.impairments = impairments
         self.rows: list[tuple] = []
 
     def add(self, time: float, positions, headings, action, error: float, edges) -> None:
@@ -117,4 +124,5 @@ class EpisodeRecorder:
             mask,
             np.concatenate(edges).reshape(-1, 2),
             offsets,
+            self.impairments,
         )

@@ -1,5 +1,7 @@
 """Impairments: named errors, faults by hand, and an env that is today's when they are off."""
 
+import json
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -385,3 +387,22 @@ def test_removed_robots_leave_the_graph_and_the_error_and_joiners_enter_it():
         import gymnasium as gym
 
         gym.make("bulletform/LineFormation-v0", impairments=imp)
+
+
+def test_the_episode_record_keeps_the_impairments(tmp_path):
+    from bulletform.evaluation.rollout import run_trial
+    from bulletform.recording import EpisodeRecord
+
+    imp = {"wheel_noise_std_mps": 0.02, "stops": [{"robot": 0, "at_s": 0.1}]}
+    res = run_trial(
+        "triangulation", "expert", 3, 0, 0.3, record=True, env_kwargs={"impairments": imp}
+    )
+    res["record"].save(tmp_path / "r.npz")
+    back = EpisodeRecord.load(tmp_path / "r.npz")
+    assert Impairments.from_any(__import__("json").loads(back.impairments)) == Impairments.from_any(
+        imp
+    )
+    assert res["recovery_s_10"] is None or res["recovery_s_10"] >= 0
+    clean = run_trial("triangulation", "expert", 3, 0, 0.3, record=True)["record"]
+    clean.save(tmp_path / "c.npz")
+    assert EpisodeRecord.load(tmp_path / "c.npz").impairments == ""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from bulletform.envs.factory import make_env  # noqa: F401  (re-exported: older imports)
@@ -62,7 +64,14 @@ def run_trial(
         steps = int(round(duration_s / env.dt))
         times, errors = [info["time"]], [info["formation_error"]]
         start = info["positions"].copy()
-        rec = EpisodeRecorder(task, env.d_star, env.dt, info["landmark_mask"]) if record else None
+        faults = (
+            json.dumps(env.impairments.changed(), sort_keys=True) if env.impairments.active else ""
+        )
+        rec = (
+            EpisodeRecorder(task, env.d_star, env.dt, info["landmark_mask"], faults)
+            if record
+            else None
+        )
         frames = []
         lm = np.asarray(info["landmark_mask"], dtype=bool)
         in_view = np.zeros(int(lm.sum()))
