@@ -399,9 +399,7 @@ def test_the_episode_record_keeps_the_impairments(tmp_path):
     )
     res["record"].save(tmp_path / "r.npz")
     back = EpisodeRecord.load(tmp_path / "r.npz")
-    assert Impairments.from_any(__import__("json").loads(back.impairments)) == Impairments.from_any(
-        imp
-    )
+    assert Impairments.from_any(json.loads(back.impairments)) == Impairments.from_any(imp)
     assert res["recovery_s_10"] is None or res["recovery_s_10"] >= 0
     clean = run_trial("triangulation", "expert", 3, 0, 0.3, record=True)["record"]
     clean.save(tmp_path / "c.npz")
