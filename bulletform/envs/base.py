@@ -383,12 +383,14 @@ class FormationEnvBase(gym.Env):
                 self.world.ground,
                 self.world.body_boxes(),
             )
-            if self._faults is not None:
-                maps = self._impaired_maps(maps)
+            if self._faults is not None and self.impairments.spurious_rate > 0:
+                maps = self._with_spurious_returns(maps)
             if self.map_frame == "world":
                 maps = to_world_frame(maps, head)
             elif self.map_frame == "compass":
                 maps = add_compass(maps, head)
+            if self._faults is not None and self.impairments.map_latency_steps:
+                maps = self._faults.delayed(maps)  # turned by the heading it was taken at
         else:
             maps = self._zero_maps.copy()
         self._state = (pos, head, edges)
@@ -410,21 +412,19 @@ class FormationEnvBase(gym.Env):
             info["message_age"] = self._channel.step(self._steps, edges)
         return {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}, info
 
-    def _impaired_maps(self, maps: np.ndarray) -> np.ndarray:
-        """Spurious returns added, then the map delay line (``impairments``)."""
-        imp, lid = self.impairments, self.lidar
-        if imp.spurious_rate > 0:
-            maps = maps | spurious_maps(
-                self._faults.rng,
-                self.num_robots,
-                imp.spurious_rate,
-                lid._dir_body,
-                lid._start,
-                lid._end,
-                lid.config.height_m,
-                lid.config.ground_filter_m,
-            )
-        return self._faults.delayed(maps) if imp.map_latency_steps else maps
+    def _with_spurious_returns(self, maps: np.ndarray) -> np.ndarray:
+        """``maps`` with the cells of this scan's false returns (``impairments.spurious_rate``)."""
+        lid = self.lidar
+        return maps | spurious_maps(
+            self._faults.rng,
+            self.num_robots,
+            self.impairments.spurious_rate,
+            lid._dir_body,
+            lid._start,
+            lid._end,
+            lid.config.height_m,
+            lid.config.ground_filter_m,
+        )
 
     def render(self):
         if self.render_mode != "rgb_array":
