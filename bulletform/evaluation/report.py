@@ -239,7 +239,14 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
         lines.append("")
         lines += circle_centre_lines(results)
         lines += landmark_view_lines(results)
+    return save_report(out_dir, lines, results)
+
+
+def save_report(out_dir: str | Path, lines: list[str], results) -> str:
+    """Write ``summary.md`` (``lines``) and ``results.json`` (``results``) into ``out_dir``;
+    returns the summary's text."""
     text = "\n".join(lines)
+    out_dir = Path(out_dir)
     (out_dir / "summary.md").write_text(text)
     (out_dir / "results.json").write_text(json.dumps(results, indent=1))
     return text

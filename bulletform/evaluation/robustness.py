@@ -124,7 +124,7 @@ def _stats(rows: list[dict]) -> tuple[float, float, float, float, float | None]:
 
 def write_robustness_summary(rows: list[dict], out_dir: Path, header: str, cfg: dict) -> str:
     """``summary.md`` and ``results.json``: per sweep, a table of strength × (controller, N)."""
-    from bulletform.evaluation.report import cpu_listing
+    from bulletform.evaluation.report import cpu_listing, save_report
 
     labels, cells = _cells(rows, cfg)
     sizes = cfg.get("sizes", [5])
@@ -169,11 +169,7 @@ def write_robustness_summary(rows: list[dict], out_dir: Path, header: str, cfg: 
                 row.append(cell)
             lines.append("| " + " | ".join(row) + " |")
     lines.append("")
-    text = "\n".join(lines)
-    out_dir = Path(out_dir)
-    (out_dir / "summary.md").write_text(text)
-    (out_dir / "results.json").write_text(json.dumps(rows, indent=1))
-    return text
+    return save_report(out_dir, lines, rows)
 
 
 def write_robustness_figure(rows: list[dict], out_dir: Path, cfg: dict) -> str:

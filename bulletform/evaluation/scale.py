@@ -8,7 +8,6 @@ protocol's, so rows at N = 4…9 share their starts with ``reports/extended``.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -121,7 +120,7 @@ def scale_table(rows: list[dict]) -> tuple[list[int], list[str], dict]:
 def write_scale_summary(rows: list[dict], out_dir: Path, header: str) -> str:
     """``summary.md`` and ``results.json``: per N and controller, starts, success@10 % and the
     median Ē_g/d* with its interquartile range."""
-    from bulletform.evaluation.report import cpu_listing
+    from bulletform.evaluation.report import cpu_listing, save_report
 
     sizes, labels, cells = scale_table(rows)
     lines = [
@@ -147,11 +146,7 @@ def write_scale_summary(rows: list[dict], out_dir: Path, header: str) -> str:
             row.append(f"{ok:.0f} % ({len(got)}), {med:.2f} % [{lo:.2f}–{hi:.2f}]")
         lines.append("| " + " | ".join(row) + " |")
     lines.append("")
-    text = "\n".join(lines)
-    out_dir = Path(out_dir)
-    (out_dir / "summary.md").write_text(text)
-    (out_dir / "results.json").write_text(json.dumps(rows, indent=1))
-    return text
+    return save_report(out_dir, lines, rows)
 
 
 def write_scale_figure(rows: list[dict], out_dir: Path) -> str:
