@@ -107,12 +107,12 @@ class Collector:
                 return obs, info
         raise RuntimeError(f"no start with {what} in {HIDDEN_START_TRIES} draws")
 
-    def _learner_actions(self, model, obs, fast, info: dict) -> np.ndarray:
+    def _learner_actions(self, model, obs, fast, info: dict | None = None) -> np.ndarray:
         """The learner's actions: ``fast`` (a :class:`FastPolicy` of the current weights, equal
         to eval-mode eager within 1e-4, or under impaired messages a fast
         :class:`~bulletform.policy.checkpoint.Policy` acting on those it holds) if given, else
         the eager model (bf16 runs)."""
-        if "message_age" in info:
+        if info is not None and "message_age" in info:
             return fast.act(obs, message_age=info["message_age"])
         if fast is not None:
             return fast.act(obs["occupancy"], obs["gso"])
