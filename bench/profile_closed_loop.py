@@ -68,20 +68,7 @@ stages = {
     "wheel commands": _time_calls(env.world, "set_wheel_speeds"),
     "expert labels": _time_calls(env, "expert"),
 }
-graph = [0.0]
-plain_gabriel = env_base.gabriel_edges
-
-
-def timed_gabriel(*a, **k):
-    t = time.perf_counter()
-    try:
-        return plain_gabriel(*a, **k)
-    finally:
-        graph[0] += time.perf_counter() - t
-
-
-env_base.gabriel_edges = timed_gabriel
-stages["Gabriel graph"] = graph
+stages["Gabriel graph"] = _time_calls(env_base, "gabriel_edges")  # what _observe calls
 if learned:
     stages["policy (Policy.act)"] = _time_calls(policy, "act")
 prof = cProfile.Profile()
