@@ -20,6 +20,12 @@ import numpy as np
 from bulletform.occupancy import MAP_SIZE
 
 
+def _check_count(root: Path, have: int, want: int) -> None:
+    """``ValueError`` when a checkpoint expects more records than the data set holds."""
+    if want > have:
+        raise ValueError(f"{root}: data set has {have} records, checkpoint expects {want}")
+
+
 class TeamDataset:
     """``readonly=True`` opens an existing data set (another run's) for reading only."""
 
@@ -75,10 +81,7 @@ class TeamDataset:
 
     def truncate(self, count: int) -> None:
         """Drop records beyond ``count`` (a partial episode of an interrupted run)."""
-        if count > self.count:
-            raise ValueError(
-                f"{self.root}: data set has {self.count} records, checkpoint expects {count}"
-            )
+        _check_count(self.root, self.count, count)
         self.flush()
         for k, size in (
             ("maps", self.map_bytes),
@@ -192,10 +195,7 @@ class MixedTeamDataset:
 
     def truncate(self, count: int) -> None:
         """Drop records beyond ``count`` (each size's tail and the order file's)."""
-        if count > self.count:
-            raise ValueError(
-                f"{self.root}: data set has {self.count} records, checkpoint expects {count}"
-            )
+        _check_count(self.root, self.count, count)
         self.flush()
         self.order = self.order[:count]
         for n, part in self.parts.items():
@@ -209,8 +209,8 @@ class MixedTeamDataset:
         self._local = self._local[:count]
 
     def team_size(self, idx: np.ndarray) -> np.ndarray:
-        """The team size of each record ``idx``."""
-        return np.asarray(self.order, dtype=np.int64)[np.asarray(idx, dtype=np.int64)]
+        """The team size of each record ``idx`` (a lookup per index, not a copy of the order)."""
+        return np.array([self.order[i] for i in np.asarray(idx).reshape(-1)], dtype=np.int64)
 
     def get_teams(self, idx: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Records ``idx``, in the order given, as ``(maps, gso, actions)`` of their own size."""
@@ -219,7 +219,7 @@ class MixedTeamDataset:
             raise IndexError(f"{self.root}: record indices must lie in [0, {self.count})")
         out: list = [None] * len(idx)
         sizes = self.team_size(idx)
-        local = np.asarray(self._local, dtype=np.int64)[idx]
+        local = np.array([self._local[i] for i in idx], dtype=np.int64)
         for n in np.unique(sizes):
             rows = np.flatnonzero(sizes == n)
             for row, team in zip(rows, self.parts[int(n)].get_teams(local[rows]), strict=True):
