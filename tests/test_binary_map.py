@@ -129,9 +129,8 @@ def test_fast_policy_with_lookup_acts_as_without(rng):
     policy = load_policy("triangulation", fast=True)
     fast = policy._fast[0]
     assert isinstance(fast.model.encoder.blocks[0], BinaryMapBlock)
-    plain = FastPolicy(policy.model)
-    plain.model.encoder.blocks = plain.model.encoder.blocks.blocks  # no tiles either
-    plain.model.encoder.blocks[0] = plain.model.encoder.blocks[0].block
+    plain = FastPolicy(policy.model)  # the same scattered blocks, after the convolution
+    plain.model.encoder.blocks.blocks[0] = plain.model.encoder.blocks[0].block
     assert_acts_alike(fast, plain, num_robots=6, seed=11)
 
 

@@ -12,7 +12,7 @@ import torch
 from numba import njit
 from torch import nn
 
-from bulletform.policy.tiled import tileable
+from bulletform.policy.scatter_blocks import tileable
 
 MAX_OCCUPIED_SHARE = 0.05  # above this share of occupied cells the block convolves instead
 

@@ -2,9 +2,9 @@
 
 fp32 path: batch-norm folded into the preceding convolutions (exact algebra, rounding only),
 max-pool before ReLU where a block has both (bit-identical), the first block of 0/1 maps by
-table lookup (:class:`BinaryMapBlock`, bit-identical), the next two blocks only where the maps
-differ from an empty one (:class:`TiledBlocks`, bit-identical), channels-last memory format and
-``torch.inference_mode``; outputs equal eager within 1e-4.
+table lookup (:class:`BinaryMapBlock`, bit-identical), the next two blocks from the cells where
+the maps differ from an empty one (:class:`ScatterBlocks`: the same sums in another order),
+channels-last memory format and ``torch.inference_mode``; outputs equal eager within 1e-4.
 ``bf16=True`` additionally runs under bfloat16 autocast (faster on CPUs with AMX/AVX-512 bf16;
 its action error against fp32 is measured by ``make bench``).
 """
@@ -19,7 +19,7 @@ from torch import nn
 
 from bulletform.policy.binary_map import BinaryMapBlock
 from bulletform.policy.model import FormationPolicy, gso_to_edge_index
-from bulletform.policy.tiled import TiledBlocks
+from bulletform.policy.scatter_blocks import ScatterBlocks
 
 
 def fold_batchnorm(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
@@ -59,7 +59,7 @@ class FastPolicy:
         if not bf16:
             if BinaryMapBlock.fits(blocks[0]):
                 blocks[0] = BinaryMapBlock(blocks[0])
-            self.model.encoder.blocks = TiledBlocks(blocks)
+            self.model.encoder.blocks = ScatterBlocks(blocks)
         self.bf16 = bf16
 
     def act(self, occupancy: np.ndarray, gso: np.ndarray) -> np.ndarray:

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from bulletform.policy.tiled import is_max_pool_2
+from bulletform.policy.scatter_blocks import is_max_pool_2
 
 MAX_OCCUPIED_SHARE = 0.05  # fuller maps run the plain blocks (the sparse path stops paying)
 
