@@ -479,17 +479,19 @@ def test_rays_through_an_inner_shape_hit_between_entry_and_inner_entry(landmark,
 @pytest.mark.parametrize("noise,dropout", [(0.0, 0.0), (0.03, 0.0), (0.03, 0.3)])
 def test_redundant_rays_are_skipped_and_maps_equal_the_full_scan(noise, dropout, rng):
     """Skipping rays whose return can only mark marked cells leaves every map equal to the full
-    scan's (and to culling without skipping), and casts fewer rays than the culled segments."""
+    scan's (and to culling without skipping, and to skipping that casts one ray per cell a sure
+    hit marks), and casts fewer rays than the culled segments."""
     segments = cast = 0
     for k in range(4):
         world = driven_world(rng, 9, tilt=k == 3)
         try:
             pos, head = world.poses()
-            maps = {}
+            maps, counts = {}, {}
             for name, cfg in (
                 ("full", dict(culling=False)),
                 ("culled", dict(skip_redundant=False)),
                 ("skip", dict(skip_redundant=True)),
+                ("check", dict(skip_redundant=True, check_known=True)),
             ):
                 lidar = Lidar(LidarConfig(noise_std_m=noise, dropout=dropout, **cfg))
                 maps[name] = lidar.occupancy_maps(
@@ -500,13 +502,17 @@ def test_redundant_rays_are_skipped_and_maps_equal_the_full_scan(noise, dropout,
                     world.ground,
                     world.body_boxes(),
                 )
+                counts[name] = dict(lidar.last_counts)
             assert maps["full"].sum() > 100
             assert np.array_equal(maps["skip"], maps["full"])
+            assert np.array_equal(maps["check"], maps["full"])
             assert np.array_equal(maps["culled"], maps["full"])
-            counts = lidar.last_counts
-            assert counts["missed_cells"] == 0
-            segments += counts["segments"]
-            cast += counts["pass1"] + counts["pass2"]
+            skip, check = counts["skip"], counts["check"]
+            # the check casts one ray per cell a sure hit marks, and none of them missed
+            assert check["missed_cells"] == 0 and check["representatives"] > 0
+            assert skip["pass1"] == check["pass1"] - check["representatives"]
+            segments += skip["segments"]
+            cast += skip["pass1"] + skip["pass2"]
         finally:
             world.close()
     assert cast < 0.6 * segments
@@ -529,8 +535,11 @@ def test_clear_of_links_by_hand():
     np.testing.assert_array_equal(clear_of_links(end, empty), end)
 
 
-@pytest.mark.parametrize("skip", [False, True])
-def test_no_cast_ray_ends_inside_a_link(skip, rng, monkeypatch):
+@pytest.mark.parametrize(
+    "cfg",
+    [dict(skip_redundant=False), dict(skip_redundant=True), dict(check_known=True)],
+)
+def test_no_cast_ray_ends_inside_a_link(cfg, rng, monkeypatch):
     """Bullet misses a convex shape now and then when a ray ends inside it, so neither the
     height-filter trim nor redundant-ray skipping may end a cast ray inside a robot's link
     (checked by hand against the outer shapes, on driven and tilted teams)."""
@@ -551,13 +560,13 @@ def test_no_cast_ray_ends_inside_a_link(skip, rng, monkeypatch):
         try:
             pos, head = world.poses()
             boxes = world.body_boxes()
-            lidar = Lidar(LidarConfig(skip_redundant=skip))
+            lidar = Lidar(LidarConfig(**cfg))
             cast_ends.clear()
             lidar.occupancy_maps(
                 world.client, pos, head, np.random.default_rng(k), world.ground, boxes
             )
             ends = np.concatenate(cast_ends)
-            assert len(ends) > 500
+            assert len(ends) > 250
             assert not inside_outer_shape(boxes, ends).any()
         finally:
             world.close()

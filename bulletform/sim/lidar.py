@@ -51,6 +51,9 @@ class LidarConfig:
     num_threads: int = 0  # rayTestBatch threads (0 = all cores)
     # with culling: do not cast rays that can only mark cells other rays mark (same maps)
     skip_redundant: bool = True
+    # with skip_redundant: also cast one ray per cell that a sure hit marks (a check of Bullet
+    # against the geometry; the maps are the same), instead of marking those cells uncast
+    check_known: bool = False
 
     def __post_init__(self):
         if self.n_rings < 1 or self.azimuth_resolution_deg <= 0 or self.range_m <= self.min_range_m:
@@ -475,9 +478,11 @@ class Lidar:
 
         A ray with ``sure_m < end`` (:meth:`segments_with_bounds`) returns a point at a range in
         ``[entry_m, sure_m] + noise``: a short segment whose cells are known before casting.
-        Pass 1 casts every other ray and, of the rays whose segment lies in one map cell, one per
-        (robot, cell); pass 2 casts the rest of a cell's rays if its representative did not mark
-        it, and the rays whose segment spans cells not all marked after pass 1. Rays whose segment
+        A known ray whose segment lies in one map cell marks that cell without being cast (its
+        return lies in the cell whatever it meets first, and passes the height filter and
+        dropout by construction); with ``check_known``, one such ray per (robot, cell) is cast
+        instead, and the rest of the cell's rays if it misses (never seen). Pass 1 casts every
+        other ray; pass 2 the rays whose segment spans cells not all marked after pass 1. Rays whose segment
         lies outside the map are not cast, and a known ray ends where it leaves the link(s) it is
         in at ``sure_m`` (:func:`clear_of_links`; Bullet tests every link box a ray passes, so
         shorter rays cost less).
@@ -510,12 +515,16 @@ class Lidar:
         outside = (ihi < 0) | (ilo >= MAP_SIZE) | (jhi < 0) | (jlo >= MAP_SIZE)
         one_cell = known & (ilo == ihi) & (jlo == jhi) & ~outside
         spans = known & ~one_cell & ~outside
-        cell_key = (owner * MAP_SIZE + ilo) * MAP_SIZE + jlo
-        rep = np.unique(np.where(one_cell, cell_key, -1), return_index=True)[1]
-        rep = rep[one_cell[rep]]  # one ray per (robot, cell)
-        first = ~known
-        first[rep] = True
         maps = np.zeros((n, MAP_SIZE, MAP_SIZE), dtype=np.uint8)
+        first = ~known
+        if self.config.check_known:
+            cell_key = (owner * MAP_SIZE + ilo) * MAP_SIZE + jlo
+            rep = np.unique(np.where(one_cell, cell_key, -1), return_index=True)[1]
+            rep = rep[one_cell[rep]]  # one ray per (robot, cell)
+            first[rep] = True
+        else:
+            rep = np.zeros(0, dtype=np.int64)
+            maps[owner[one_cell], ilo[one_cell], jlo[one_cell]] = 1
 
         def cast_into(sel):
             sel = np.flatnonzero(sel)
