@@ -159,32 +159,44 @@ class ScatterBlocks(nn.Module):
 
 
 @njit(cache=True)
-def _differing(x, bg):
-    """Cells ``(n, 3)`` (map, row, column) where ``x (B, H, W, C)`` differs from ``bg (H, W, C)``
-    and ``x - bg`` there ``(n, C)``."""
-    b, h, w, c = x.shape
-    flags = np.zeros((b, h, w), dtype=np.bool_)
+def _cells_of(flags):
+    """The True cells of ``flags (B, H, W)`` in row-major order, ``(n, 3)`` (map, row, column)."""
+    b, h, w = flags.shape
     n = 0
     for r in range(b):
         for i in range(h):
             for j in range(w):
-                differs = False
-                for ch in range(c):
-                    differs |= x[r, i, j, ch] != bg[i, j, ch]
-                if differs:
-                    flags[r, i, j] = True
-                    n += 1
+                n += flags[r, i, j]
     cells = np.empty((n, 3), dtype=np.int64)
-    rows = np.empty((n, c), dtype=np.float32)
     k = 0
     for r in range(b):
         for i in range(h):
             for j in range(w):
                 if flags[r, i, j]:
                     cells[k, 0], cells[k, 1], cells[k, 2] = r, i, j
-                    for ch in range(c):
-                        rows[k, ch] = x[r, i, j, ch] - bg[i, j, ch]
                     k += 1
+    return cells
+
+
+@njit(cache=True)
+def _differing(x, bg):
+    """Cells ``(n, 3)`` (map, row, column) where ``x (B, H, W, C)`` differs from ``bg (H, W, C)``
+    and ``x - bg`` there ``(n, C)``."""
+    b, h, w, c = x.shape
+    flags = np.zeros((b, h, w), dtype=np.bool_)
+    for r in range(b):
+        for i in range(h):
+            for j in range(w):
+                differs = False
+                for ch in range(c):
+                    differs |= x[r, i, j, ch] != bg[i, j, ch]
+                flags[r, i, j] = differs
+    cells = _cells_of(flags)
+    rows = np.empty((len(cells), c), dtype=np.float32)
+    for k in range(len(cells)):
+        r, i, j = cells[k, 0], cells[k, 1], cells[k, 2]
+        for ch in range(c):
+            rows[k, ch] = x[r, i, j, ch] - bg[i, j, ch]
     return cells, rows
 
 
@@ -217,31 +229,18 @@ def _delta(cells, values, bg):
 
 @njit(cache=True)
 def _dilated(cells, b, h, w):
-    """The cells within one step (3x3) of ``cells``, in row-major order, ``(m, 3)``, and an index
-    ``(B, H, W)`` of each one's row (-1 elsewhere)."""
-    index = np.full((b, h, w), -1, dtype=np.int64)
+    """An index ``(B, H, W)`` of each cell within one step (3x3) of ``cells`` (-1 elsewhere)
+    and those cells in row-major order ``(m, 3)``, the index's rows."""
+    flags = np.zeros((b, h, w), dtype=np.bool_)
     for k in range(len(cells)):
         r, i, j = cells[k, 0], cells[k, 1], cells[k, 2]
-        for di in range(-1, 2):
-            for dj in range(-1, 2):
-                ii, jj = i + di, j + dj
-                if 0 <= ii < h and 0 <= jj < w:
-                    index[r, ii, jj] = -2
-    m = 0
-    for r in range(b):
-        for i in range(h):
-            for j in range(w):
-                if index[r, i, j] == -2:
-                    m += 1
-    busy = np.empty((m, 3), dtype=np.int64)
-    q = 0
-    for r in range(b):
-        for i in range(h):
-            for j in range(w):
-                if index[r, i, j] == -2:
-                    index[r, i, j] = q
-                    busy[q, 0], busy[q, 1], busy[q, 2] = r, i, j
-                    q += 1
+        for ii in range(max(i - 1, 0), min(i + 2, h)):
+            for jj in range(max(j - 1, 0), min(j + 2, w)):
+                flags[r, ii, jj] = True
+    busy = _cells_of(flags)
+    index = np.full((b, h, w), -1, dtype=np.int64)
+    for q in range(len(busy)):
+        index[busy[q, 0], busy[q, 1], busy[q, 2]] = q
     return index, busy
 
 
@@ -286,35 +285,22 @@ def _pool_relu(acc, index, busy, bg_pre):
     b = index.shape[0]
     h, w, c = bg_pre.shape
     seen = np.zeros((b, h // 2, w // 2), dtype=np.bool_)
-    p = 0
     for q in range(len(busy)):
-        r, i, j = busy[q, 0], busy[q, 1] // 2, busy[q, 2] // 2
-        if not seen[r, i, j]:
-            seen[r, i, j] = True
-            p += 1
-    cells = np.empty((p, 3), dtype=np.int64)
-    values = np.empty((p, c), dtype=np.float32)
-    k = 0
-    for r in range(b):
-        for i in range(h // 2):
-            for j in range(w // 2):
-                if not seen[r, i, j]:
-                    continue
-                cells[k, 0], cells[k, 1], cells[k, 2] = r, i, j
+        seen[busy[q, 0], busy[q, 1] // 2, busy[q, 2] // 2] = True
+    cells = _cells_of(seen)
+    values = np.full((len(cells), c), -np.inf, dtype=np.float32)
+    for k in range(len(cells)):
+        r, i, j = cells[k, 0], cells[k, 1], cells[k, 2]
+        for y in range(2 * i, 2 * i + 2):
+            for x in range(2 * j, 2 * j + 2):
+                q = index[r, y, x]
                 for ch in range(c):
-                    values[k, ch] = -np.inf
-                for u in range(2):
-                    for v in range(2):
-                        y, x = 2 * i + u, 2 * j + v
-                        q = index[r, y, x]
-                        for ch in range(c):
-                            val = acc[q, ch] if q >= 0 else bg_pre[y, x, ch]
-                            if val > values[k, ch]:
-                                values[k, ch] = val
-                for ch in range(c):
-                    if values[k, ch] < 0:
-                        values[k, ch] = 0.0
-                k += 1
+                    val = acc[q, ch] if q >= 0 else bg_pre[y, x, ch]
+                    if val > values[k, ch]:
+                        values[k, ch] = val
+        for ch in range(c):
+            if values[k, ch] < 0:
+                values[k, ch] = 0.0
     return cells, values
 
 
