@@ -545,12 +545,13 @@ class Lidar:
             return len(sel)
 
         n1 = cast_into(first)
-        # a cell's representative missed it (never expected): cast the rest of its group
-        missed = (
-            one_cell
-            & ~first
-            & (maps[owner, ilo.clip(0, MAP_SIZE - 1), jlo.clip(0, MAP_SIZE - 1)] == 0)
-        )
+        missed = np.zeros(len(ray), dtype=bool)
+        if self.config.check_known:  # a representative missed its cell (never seen): cast the rest
+            missed = (
+                one_cell
+                & ~first
+                & (maps[owner, ilo.clip(0, MAP_SIZE - 1), jlo.clip(0, MAP_SIZE - 1)] == 0)
+            )
         # a segment over several cells is redundant when all its in-map cells are marked
         need = missed | (spans & ((ihi - ilo > 1) | (jhi - jlo > 1)))
         for ci, cj in ((ilo, jlo), (ilo, jhi), (ihi, jlo), (ihi, jhi)):
