@@ -22,6 +22,27 @@ def test_a_started_draw_is_the_direct_draw_and_moves_the_generator_as_it_would()
     assert ahead.hits == 3
 
 
+def test_starting_the_same_draw_again_keeps_the_one_started():
+    """The env starts the next scan's draws after each observation and again before the
+    physics step: the second start of the same draw must not draw twice."""
+    calls = []
+
+    def counted(rng, n):
+        calls.append(n)
+        return draw(rng, n)
+
+    ahead = DrawAhead(counted)
+    rng, twin = np.random.default_rng(11), np.random.default_rng(11)
+    ahead.start(rng, 4)
+    ahead.start(rng, 4)
+    assert np.array_equal(ahead(rng, 4)[0], draw(twin, 4)[0]) and calls == [4]
+    ahead.start(rng, 4)
+    rng.random(), twin.random()  # the generator moved: a new start replaces the stale one
+    ahead.start(rng, 4)
+    assert np.array_equal(ahead(rng, 4)[0], draw(twin, 4)[0]) and calls == [4, 4, 4]
+    assert ahead.hits == 2 and rng.bit_generator.state == twin.bit_generator.state
+
+
 def test_a_stale_start_is_dropped():
     """If the generator moved, or the arguments changed, since the start, the call draws afresh."""
     ahead = DrawAhead(draw)
@@ -68,7 +89,9 @@ def test_env_maps_and_stream_are_the_same_with_and_without_drawing_ahead():
             env.lidar.prefetch_draws = lambda rng, n: None
         obs, info = env.reset(seed=21)
         maps = [obs["occupancy"]]
-        for _ in range(12):
+        for k in range(12):
+            if k == 6:  # someone draws between an observation and the next step
+                env.np_random.random()
             obs, _, _, _, info = env.step(info["expert_action"])
             maps.append(obs["occupancy"])
         out = np.array(maps), env.np_random.bit_generator.state, env.lidar._ahead.hits

@@ -349,7 +349,7 @@ class FormationEnvBase(gym.Env):
             wheels = self._faults.wheels(wheels, self._steps * self.dt)
             wheels[~self._present] = 0.0
         self.world.set_wheel_speeds(wheels)
-        if self.observe:  # the LIDAR's random draws overlap the physics (same numbers)
+        if self.observe:  # started by the last observation unless the generator moved since
             self.lidar.prefetch_draws(self.np_random, self.num_robots)
         self.world.step()
         self._steps += 1
@@ -383,6 +383,8 @@ class FormationEnvBase(gym.Env):
                 self.world.ground,
                 self.world.body_boxes(),
             )
+            # the next scan's random draws overlap the policy and the physics (same numbers)
+            self.lidar.prefetch_draws(self.np_random, self.num_robots)
             if self._faults is not None and self.impairments.spurious_rate > 0:
                 maps = self._with_spurious_returns(maps)
             if self.map_frame == "world":

@@ -42,6 +42,12 @@ class DrawAhead:
         self.hits = 0  # draws served from a started draw (for tests and profiling)
 
     def start(self, rng: np.random.Generator, *args) -> None:
+        """Begin ``draw(rng, *args)`` in the worker thread; nothing new if the draw already
+        started is the same one (same process, arguments and generator state)."""
+        if self._pending is not None:
+            pid, started_args, state, _, _ = self._pending
+            if pid == os.getpid() and started_args == args and rng.bit_generator.state == state:
+                return
         self._pending = None
         if type(rng.bit_generator) is not np.random.PCG64:
             return
