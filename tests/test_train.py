@@ -738,6 +738,28 @@ def test_impairment_ranges_are_drawn_per_episode_and_bad_ones_named():
         make_config({"impairments": {"packet_loss": [0.0, 0.3]}})
 
 
+def test_impairments_per_episode_draws_that_many_ranged_fields_and_keeps_the_fixed_ones():
+    ranges = {"lidar_noise_std_m": [0.0, 0.2], "ray_dropout": [0.0, 0.5],
+              "map_latency_steps": [0, 3], "wheel_noise_std_mps": 0.01}  # fmt: skip
+    cfg = make_config({"impairments": ranges, "impairments_per_episode": 1})
+    drawn = [cfg.episode_impairments(e) for e in range(1, 301)]
+    assert drawn == [cfg.episode_impairments(e) for e in range(1, 301)]
+    for d in drawn:
+        assert d["wheel_noise_std_mps"] == 0.01 and len(d) == 2
+    counts = {k: sum(k in d for d in drawn) for k in ("lidar_noise_std_m", "ray_dropout",
+                                                       "map_latency_steps")}  # fmt: skip
+    assert sum(counts.values()) == 300 and min(counts.values()) > 60  # each about 100 of 300
+    sig = [d["lidar_noise_std_m"] for d in drawn if "lidar_noise_std_m" in d]
+    assert 0 <= min(sig) < 0.03 and 0.17 < max(sig) <= 0.2
+    two = make_config({"impairments": ranges, "impairments_per_episode": 2})
+    assert all(len(two.episode_impairments(e)) == 3 for e in range(1, 50))
+    everything = make_config({"impairments": ranges, "impairments_per_episode": 3})
+    assert all(len(everything.episode_impairments(e)) == 4 for e in range(1, 20))
+    for bad in (-1, 4):
+        with pytest.raises(ValueError, match="impairments_per_episode"):
+            make_config({"impairments": ranges, "impairments_per_episode": bad})
+
+
 @pytest.mark.slow
 def test_training_under_impairments_draws_them_per_episode_and_resumes_identically(tmp_path):
     imp = '{"lidar_noise_std_m": [0.0, 0.2], "packet_loss": [0.1, 0.4], "message_latency_steps": [0, 2]}'

@@ -129,6 +129,11 @@ class TrainConfig:
     own ``(seed, episode, 3)``; e.g. ``{lidar_noise_std_m = [0.0, 0.2], packet_loss = [0.0,
     0.4]}``. The labels stay the expert's on true positions and the updates use fresh messages:
     communication faults shape the states visited. {} = none (the paper)"""
+    impairments_per_episode: int = 0
+    """k > 0: each episode draws only k of the ranged ``impairments`` fields (chosen uniformly
+    without replacement by the episode's impairment generator, then drawn from their ranges), the
+    others left off, so that an episode holds one kind of fault at a time as the robustness
+    protocol does; fixed (non-range) fields always apply. 0 = every field in every episode"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -174,6 +179,10 @@ class TrainConfig:
             "ray_address": not self.ray_address or self.workers > 0,
             "prior_data": not (self.prior_data and self.team_sizes),
             "impairments": isinstance(self.impairments, dict),
+            "impairments_per_episode": isinstance(self.impairments, dict)
+            and 0
+            <= self.impairments_per_episode
+            <= sum(_is_range(v) for v in self.impairments.values()),
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -193,10 +202,16 @@ class TrainConfig:
 
     def episode_impairments(self, episode: int) -> dict:
         """The impairments of DAgger episode ``episode``: each range drawn uniformly (integers
-        for integer fields) by ``default_rng([seed, episode, 3])``, in the fields' order."""
+        for integer fields) by ``default_rng([seed, episode, 3])``, in the fields' order; with
+        ``impairments_per_episode = k`` only k ranged fields, chosen first by the same generator."""
         rng = np.random.default_rng([self.seed, episode, 3])
+        names = sorted(self.impairments)
+        if self.impairments_per_episode:
+            ranged = [n for n in names if _is_range(self.impairments[n])]
+            chosen = set(rng.choice(ranged, self.impairments_per_episode, replace=False).tolist())
+            names = [n for n in names if n in chosen or not _is_range(self.impairments[n])]
         out = {}
-        for name in sorted(self.impairments):
+        for name in names:
             value = self.impairments[name]
             if _is_range(value):
                 lo, hi = value
