@@ -7,7 +7,7 @@ import torch
 
 from bulletform.evaluate import main
 from bulletform.evaluation.protocol import Trial, build_trials, run_trials
-from bulletform.evaluation.report import write_figures, write_summary
+from bulletform.evaluation.report import trained_with, write_figures, write_summary
 from bulletform.graph import gabriel_edges_bruteforce
 from bulletform.policy import FormationPolicy
 from bulletform.policy.checkpoint import save_policy
@@ -109,6 +109,30 @@ def test_cli_bad_input(tmp_path, capsys):
     save_policy(path, FormationPolicy(), {"task": "line"})
     assert main(["--policy", str(path), "--task", "triangulation", "--trials", "1"]) == 2
     assert "trained for 'line'" in capsys.readouterr().err
+
+
+def test_reports_say_what_team_sizes_the_learned_policy_was_trained_with(tmp_path):
+    """The heading comes from the weights' ``trained_num_robots``, not a fixed N = 5."""
+    paths = {}
+    for name, sizes in (("five", 5), ("range", [4, 5, 6, 7]), ("list", [4, 9, 12])):
+        paths[name] = tmp_path / f"{name}.pt"
+        save_policy(
+            paths[name], FormationPolicy(), {"task": "triangulation", "trained_num_robots": sizes}
+        )
+    rows = lambda *names: [{"group": "table2", "controller": str(paths[n])} for n in names]  # noqa: E731
+    assert trained_with(rows("five")) == "trained with N = 5"
+    assert trained_with(rows("range")) == "trained with N = 4–7"
+    assert trained_with(rows("list")) == "trained with N = 4, 9, 12"
+    assert trained_with(rows("five", "range")) in (
+        "trained with N = 5 / N = 4–7",
+        "trained with N = 4–7 / N = 5",
+    )
+    expert = [
+        {"group": "table2", "controller": "expert"},
+        {"group": "shapes", "controller": "line"},
+    ]
+    assert trained_with(expert + rows("five")) == "trained with N = 5"
+    assert trained_with([{"group": "table2", "controller": str(tmp_path / "gone.pt")}]) == "learned"
 
 
 def test_expert_one_off_cli(tmp_path, capsys):

@@ -48,6 +48,34 @@ def _rows(results, group, controller_is_expert, task="triangulation", n=None):
     ]
 
 
+def trained_with(results: list[dict], groups=("table2", "scalability")) -> str:
+    """``"trained with N = 5"`` (or ``"N = 4–20"``, or each network's where they differ) from the
+    weights metadata of the learned triangulation controllers of ``groups``; ``"learned"``
+    where a weights file cannot be read."""
+    from bulletform.policy.checkpoint import read_checkpoint, resolve
+
+    labels = []
+    names = sorted(
+        {r["controller"] for r in results if r["group"] in groups and r["controller"] != "expert"}
+    )
+    for name in names:
+        try:
+            sizes = read_checkpoint(resolve(name)).get("metadata", {}).get("trained_num_robots")
+        except (FileNotFoundError, ValueError, OSError):
+            sizes = None
+        if isinstance(sizes, int):
+            label = f"N = {sizes}"
+        elif sizes and list(sizes) == list(range(min(sizes), max(sizes) + 1)):
+            label = f"N = {min(sizes)}–{max(sizes)}"
+        elif sizes:
+            label = "N = " + ", ".join(str(n) for n in sizes)
+        else:
+            return "learned"
+        if label not in labels:
+            labels.append(label)
+    return f"trained with {' / '.join(labels)}" if labels else "learned"
+
+
 def circle_centre_lines(results: list[dict]) -> list[str]:
     """Lines saying, per controller, around which robot the final circle formed (circle rows with
     positions, any group)."""
@@ -155,8 +183,9 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     listed = ", ".join(f"{c} ({n})" for c, n in sorted(physics.items()))
     lines += [f"Trials per physics (settings, URDFs' SHA-256): {listed}.", ""]
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
+    trained = trained_with(results)
     for expert in (False, True):
-        name = "expert" if expert else "learned policy (trained with N = 5)"
+        name = "expert" if expert else f"learned policy ({trained})"
         lines += [
             f"## Table 2 and Fig. 5 — {name}",
             "",
@@ -201,7 +230,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     scal = [r for r in results if r["group"] == "scalability"]
     if scal:
         lines += [
-            "## Scalability beyond the paper (policy trained with N = 5)",
+            f"## Scalability beyond the paper (policy {trained})",
             "",
             "| N | trials | success 10 % | median Ē_g/d* % |",
             "|---|---|---|---|",
@@ -288,7 +317,7 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
         _box_figure(
             by_n,
             "number of robots N",
-            "Learned policy (trained with N = 5)",
+            f"Learned policy ({trained_with(results)})",
             out_dir / "fig5_boxplots.png",
         )
     )
