@@ -13,19 +13,19 @@ from bulletform.policy.checkpoint import SHIPPED, WEIGHTS_DIR
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_policy_loads_and_acts(name):
     policy = bulletform.load_policy(name)
-    assert policy.task == name
+    assert policy.task == SHIPPED[name]
     summary = json.loads((WEIGHTS_DIR / f"{name}.train.json").read_text())
     members = summary.get("members", [summary])  # an ensemble has one summary per network
     assert len(members) == len(policy.models)
     for member in members:
-        assert member["config"]["task"] == name and member["episodes_done"] >= 1
+        assert member["config"]["task"] == SHIPPED[name] and member["episodes_done"] >= 1
         # the environment it was trained in (e.g. the circle policy's beacon landmark)
         trained_body = member["config"].get("landmark_body", "robot")
         assert policy.env_kwargs.get("landmark_body", "robot") == trained_body
         # and the maps it was trained on (the line policy's compass mark)
         trained_frame = member["config"].get("map_frame", "body")
         assert policy.env_kwargs.get("map_frame", "body") == trained_frame
-    env = make_env(name, None, lidar={"azimuth_resolution_deg": 2.0}, **policy.env_kwargs)
+    env = make_env(policy.task, None, lidar={"azimuth_resolution_deg": 2.0}, **policy.env_kwargs)
     try:
         obs, _ = env.reset(seed=0)
         a = policy.act(obs)
@@ -44,7 +44,7 @@ def test_shipped_policy_with_its_registered_env_acts_or_refuses_loudly(name):
     import gymnasium as gym
 
     policy = bulletform.load_policy(name)
-    env = gym.make(bulletform.ENV_IDS[name])
+    env = gym.make(bulletform.ENV_IDS[SHIPPED[name]])
     try:
         obs, _ = env.reset(seed=0)
         if policy.env_kwargs.get("map_frame", "body") == "body" and (
@@ -62,7 +62,7 @@ def test_shipped_policy_with_its_registered_env_acts_or_refuses_loudly(name):
         obs, _ = env.reset(seed=0)
         assert env.unwrapped.map_frame == policy.env_kwargs.get("map_frame", "body")
         assert env.unwrapped.landmark_body == policy.env_kwargs.get("landmark_body", "robot")
-        assert obs["occupancy"].settings["task"] == name
+        assert obs["occupancy"].settings["task"] == SHIPPED[name]
         assert policy.act(obs).shape == (env.unwrapped.num_robots, 2)
     finally:
         env.close()

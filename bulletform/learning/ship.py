@@ -99,8 +99,8 @@ def main(argv=None) -> int:
     sources = _sources(args)  # read everything before anything is written
     for label, data, _ in sources:
         task = data.get("metadata", {}).get("task")
-        if task != args.name:
-            raise SystemExit(f"error: {label} was trained for {task!r}, not {args.name!r}")
+        if task != SHIPPED[args.name]:
+            raise SystemExit(f"error: {label} was trained for {task!r}, not {SHIPPED[args.name]!r}")
     env_kwargs = {  # the default landmark body is written out, so {} and the default agree
         json.dumps(
             {"landmark_body": "robot", **(d.get("metadata", {}).get("env_kwargs") or {})},
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
     else:
         members = [m for _, d, _ in sources for m in d.get("members", [d])]  # networks, in order
         metadata = {
-            "task": args.name,
+            "task": SHIPPED[args.name],
             "env_kwargs": json.loads(env_kwargs.pop()),
             "ensemble": f"mean of the actions of {len(members)} networks",
             "sources": [label for label, _, _ in sources],

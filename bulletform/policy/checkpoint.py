@@ -25,7 +25,11 @@ from bulletform.policy.model import FormationPolicy, PolicyConfig
 FORMAT = "bulletform-policy"
 VERSION = 1
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
-SHIPPED = ("triangulation", "line", "circle")
+SHIPPED = {  # shipped name -> its task
+    "triangulation": "triangulation",
+    "line": "line",
+    "circle": "circle",
+}  # a second network of a task would ship under another name with the same task
 
 
 def atomic_torch_save(obj, path: str | Path) -> None:
