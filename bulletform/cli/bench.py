@@ -404,7 +404,8 @@ def main(argv=None) -> int:
         rows += _rows(res)
     if "training" in res:
         rows += _training_rows(res["training"])
-    w = max(len(r[0]) for r in rows)
+    # a section run alone into a new file has no table rows
+    w = max((len(r[0]) for r in rows), default=0)
     for a, b, c in rows:
         print(f"{a:<{w}}  {b:>16}  {c}")
     print(f"\nwrote {args.out}")
