@@ -44,10 +44,8 @@ class DrawAhead:
     def start(self, rng: np.random.Generator, *args) -> None:
         """Begin ``draw(rng, *args)`` in the worker thread; nothing new if the draw already
         started is the same one (same process, arguments and generator state)."""
-        if self._pending is not None:
-            pid, started_args, state, _, _ = self._pending
-            if pid == os.getpid() and started_args == args and rng.bit_generator.state == state:
-                return
+        if self._started(self._pending, rng, args):
+            return
         self._pending = None
         if type(rng.bit_generator) is not np.random.PCG64:
             return
@@ -57,13 +55,20 @@ class DrawAhead:
         future: Future = _worker().submit(self.draw, copy, *args)
         self._pending = (os.getpid(), args, state, copy, future)
 
+    @staticmethod
+    def _started(pending: tuple | None, rng: np.random.Generator, args: tuple) -> bool:
+        """Whether ``pending`` is this very draw: same process, arguments and generator state."""
+        if pending is None:
+            return False
+        pid, started_args, state, _, _ = pending
+        return pid == os.getpid() and started_args == args and rng.bit_generator.state == state
+
     def __call__(self, rng: np.random.Generator, *args):
         pending, self._pending = self._pending, None
-        if pending is not None:
-            pid, started_args, state, copy, future = pending
-            if pid == os.getpid() and started_args == args and rng.bit_generator.state == state:
-                result = future.result()
-                rng.bit_generator.state = copy.bit_generator.state
-                self.hits += 1
-                return result
+        if self._started(pending, rng, args):
+            _, _, _, copy, future = pending
+            result = future.result()
+            rng.bit_generator.state = copy.bit_generator.state
+            self.hits += 1
+            return result
         return self.draw(rng, *args)
