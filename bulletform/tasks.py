@@ -64,12 +64,16 @@ class Task:
         raise NotImplementedError
 
 
-TRIANGULATION_EXPERTS = ("lattice", "paper")
+TRIANGULATION_EXPERTS = ("lattice", "paper", "switched")
+SWITCH_ABOVE = 9
+"""the "switched" teacher is eq. (7) for teams of up to this many mobile robots (the paper's range,
+where the paper's teacher and policy work) and the lattice expert above (eq. (7) stalls there)"""
 
 
 class Triangulation(Task):
-    """Every Gabriel-graph edge at ``d_star``; ``expert`` "lattice" (:class:`LatticeExpert`) or
-    "paper" (eq. (7), :class:`TriangulationExpert`)."""
+    """Every Gabriel-graph edge at ``d_star``; ``expert`` "lattice" (:class:`LatticeExpert`),
+    "paper" (eq. (7), :class:`TriangulationExpert`) or "switched" (eq. (7) up to
+    :data:`SWITCH_ABOVE` mobile robots, the lattice expert above)."""
 
     name = "triangulation"
 
@@ -84,7 +88,9 @@ class Triangulation(Task):
         return e, np.full(len(e), self.d_star)
 
     def make_expert(self, max_wheel_speed):
-        if self.expert == "lattice":
+        if self.expert == "lattice" or (
+            self.expert == "switched" and self.num_mobile > SWITCH_ABOVE
+        ):
             return LatticeExpert(self.d_star, max_wheel_speed)
         return TriangulationExpert(self.d_star, max_wheel_speed)
 

@@ -143,3 +143,23 @@ def test_lattice_teacher_triangulates_where_eq7_stalls(n, seed):
 @pytest.mark.slow
 def test_lattice_teacher_at_50():
     assert drive(LatticeExpert(), 50, 1001) < 0.01
+
+
+@pytest.mark.parametrize(
+    "n, teacher",
+    [(4, TriangulationExpert), (9, TriangulationExpert), (10, LatticeExpert), (20, LatticeExpert)],
+)
+def test_switched_teacher_is_eq7_up_to_9_and_lattice_above(n, teacher):
+    rng = np.random.default_rng(n)
+    p = sample_start(rng, n, start_radius_for(n), 0.65)
+    h = rng.uniform(0, 2 * np.pi, n)
+    task = Triangulation(n, expert="switched")
+    err = task.formation_error(p)
+    got = task.make_expert(1.2)(p, h, None, err)
+    np.testing.assert_allclose(got, teacher(D, 1.2)(p, h, None, err), atol=1e-12)
+
+
+def test_switched_teacher_keeps_eq7s_pentagon_stall_at_6():
+    p, _ = pentagon_stall()  # an equilibrium of eq. (7), by hand above; the lattice pull leaves it
+    expert = Triangulation(6, expert="switched").make_expert(1.2)
+    np.testing.assert_allclose(expert.velocity(p), 0.0, atol=1e-9)

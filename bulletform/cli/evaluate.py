@@ -27,6 +27,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bulletform.tasks import TRIANGULATION_EXPERTS
+
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
@@ -47,10 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument(
         "--expert",
-        choices=["paper", "lattice"],
+        choices=list(TRIANGULATION_EXPERTS),
         default="paper",
         help="one-off expert run, triangulation: the teacher (paper = eq. (7); lattice = eq. (7) "
-        "plus a pull towards a fitted triangular lattice, the env's default expert_action)",
+        "plus a pull towards a fitted triangular lattice, the env's default expert_action; "
+        "switched = eq. (7) up to 9 robots, lattice above)",
     )
     ap.add_argument(
         "--policy", default=None, help="shipped policy name or checkpoint path (implies learned)"

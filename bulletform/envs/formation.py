@@ -65,7 +65,8 @@ class FormationEnv(FormationEnvBase):
     ``expert`` ("lattice", the default: :class:`~bulletform.experts.LatticeExpert`, eq. (7) plus
     an attraction to a fitted triangular-lattice patch, which does not stall at any N up to 50;
     or "paper", eq. (7) alone, :class:`~bulletform.experts.TriangulationExpert`, which stalls in
-    lattice defects from about 12 robots on, ``docs/experiments.md``).
+    lattice defects from about 12 robots on, ``docs/experiments.md``; or "switched", eq. (7) up to
+    9 mobile robots and the lattice expert above, ``tasks.SWITCH_ABOVE``).
     ``impairments`` (None; a dict or :class:`~bulletform.impairments.Impairments`): seeded faults
     drawn from a stream the env derives from its seed (``dead_rings``, ``spurious_rate``,
     ``map_latency_steps``, ``wheel_noise_std_mps``, ``wheel_bias_std_mps``, ``stops``; with

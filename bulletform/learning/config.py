@@ -83,7 +83,8 @@ class TrainConfig:
     expert: str = "paper"
     """the triangulation teacher whose labels the learner imitates and that drives β's share:
     paper (eq. (7), the paper's) or lattice (eq. (7) plus an attraction to a fitted lattice patch,
-    ``experts.LatticeExpert``, which does not stall in large teams); triangulation only"""
+    ``experts.LatticeExpert``, which does not stall in large teams) or switched (eq. (7) for teams
+    of up to ``tasks.SWITCH_ABOVE`` = 9 robots, lattice above); triangulation only"""
     init_policy: str = ""
     """start a new run from these weights (a policy file or shipped name) instead of random ones"""
     prior_data: str = ""
@@ -167,7 +168,7 @@ class TrainConfig:
             "landmark_body": self.landmark_body in ("robot", "beacon"),
             "map_frame": self.map_frame in MAP_FRAMES,
             "expert": self.expert == "paper"
-            or (self.expert == "lattice" and self.task == "triangulation"),
+            or (self.expert in ("lattice", "switched") and self.task == "triangulation"),
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
             "blind_start_share": 0.0 <= self.blind_start_share
