@@ -760,6 +760,25 @@ def test_impairments_per_episode_draws_that_many_ranged_fields_and_keeps_the_fix
             make_config({"impairments": ranges, "impairments_per_episode": bad})
 
 
+def test_clean_episode_share_leaves_that_share_unimpaired_and_the_rest_as_drawn_without_it():
+    ranges = {"lidar_noise_std_m": [0.0, 0.2], "packet_loss": [0.1, 0.4]}
+    base = make_config({"bf16": False, "impairments": ranges, "impairments_per_episode": 1})
+    half = make_config(
+        {"bf16": False, "impairments": ranges, "impairments_per_episode": 1,
+         "clean_episode_share": 0.5}
+    )  # fmt: skip
+    drawn = [half.episode_impairments(e) for e in range(1, 401)]
+    clean = sum(d == {} for d in drawn)
+    assert 160 < clean < 240  # Binomial(400, 0.5): mean 200, SD 10
+    assert all(d == base.episode_impairments(e) for e, d in enumerate(drawn, 1) if d)
+    assert all(base.episode_impairments(e) for e in range(1, 401))  # packet_loss >= 0.1: never none
+    every = make_config({"bf16": False, "impairments": ranges, "clean_episode_share": 1.0})
+    assert all(every.episode_impairments(e) == {} for e in range(1, 50))
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="clean_episode_share"):
+            make_config({"bf16": False, "impairments": ranges, "clean_episode_share": bad})
+
+
 @pytest.mark.slow
 def test_training_under_impairments_draws_them_per_episode_and_resumes_identically(tmp_path):
     imp = '{"lidar_noise_std_m": [0.0, 0.2], "packet_loss": [0.1, 0.4], "message_latency_steps": [0, 2]}'

@@ -135,6 +135,9 @@ class TrainConfig:
     without replacement by the episode's impairment generator, then drawn from their ranges), the
     others left off, so that an episode holds one kind of fault at a time as the robustness
     protocol does; fixed (non-range) fields always apply. 0 = every field in every episode"""
+    clean_episode_share: float = 0.0
+    """share of episodes run with no impairments at all, drawn per episode by a generator of its
+    own ``(seed, episode, 4)`` (the others' draws are as without it); 0 = every episode impaired"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
@@ -184,6 +187,7 @@ class TrainConfig:
             and 0
             <= self.impairments_per_episode
             <= sum(_is_range(v) for v in self.impairments.values()),
+            "clean_episode_share": 0.0 <= self.clean_episode_share <= 1.0,
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
@@ -204,7 +208,12 @@ class TrainConfig:
     def episode_impairments(self, episode: int) -> dict:
         """The impairments of DAgger episode ``episode``: each range drawn uniformly (integers
         for integer fields) by ``default_rng([seed, episode, 3])``, in the fields' order; with
-        ``impairments_per_episode = k`` only k ranged fields, chosen first by the same generator."""
+        ``impairments_per_episode = k`` only k ranged fields, chosen first by the same generator;
+        none in a ``clean_episode_share`` of the episodes."""
+        if self.clean_episode_share and (
+            np.random.default_rng([self.seed, episode, 4]).uniform() < self.clean_episode_share
+        ):
+            return {}
         rng = np.random.default_rng([self.seed, episode, 3])
         names = sorted(self.impairments)
         if self.impairments_per_episode:
