@@ -64,7 +64,12 @@ def test_the_committed_protocol_loads_and_builds():
     cfg = load_protocol("evaluate/robustness.toml")
     trials = build_robustness_trials(cfg)
     assert {t.num_robots for t in trials} == {5, 9} and len({t.seed for t in trials}) == 20
-    assert {t.controller for t in trials} == {"triangulation", "modular", "expert"}
+    assert {t.controller for t in trials} == {
+        "triangulation",
+        "triangulation-robust",
+        "modular",
+        "expert",
+    }
 
 
 def test_recovery_time_by_hand():

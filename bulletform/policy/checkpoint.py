@@ -29,7 +29,8 @@ SHIPPED = {  # shipped name -> its task
     "triangulation": "triangulation",
     "line": "line",
     "circle": "circle",
-}  # a second network of a task would ship under another name with the same task
+    "triangulation-robust": "triangulation",  # trained under impairments, issue 39
+}  # a second network of a task ships under another name with the same task
 
 
 def atomic_torch_save(obj, path: str | Path) -> None:
