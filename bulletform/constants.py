@@ -12,3 +12,4 @@ DT_S = 0.05  # control period
 START_RADIUS_M = 5.0  # paper: random starts uniform in a disc of this radius
 START_DENSITY_ROBOTS = 20  # above this many robots the start disc grows as sqrt(N / 20)
 MIN_START_SEPARATION_M = 0.65  # random starts keep footprints apart by this much
+TRIANGULATION_EXPERTS = ("lattice", "paper", "switched")  # the triangulation teachers, tasks.py

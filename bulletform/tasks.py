@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bulletform.constants import D_STAR_M
+from bulletform.constants import D_STAR_M, TRIANGULATION_EXPERTS
 from bulletform.experts import (
     CircleExpert,
     LatticeExpert,
@@ -64,7 +64,6 @@ class Task:
         raise NotImplementedError
 
 
-TRIANGULATION_EXPERTS = ("lattice", "paper", "switched")
 SWITCH_ABOVE = 9
 """the "switched" teacher is eq. (7) for teams of up to this many mobile robots (the paper's range,
 where the paper's teacher and policy work) and the lattice expert above (eq. (7) stalls there)"""

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from bulletform.tasks import TRIANGULATION_EXPERTS
+from bulletform.constants import TRIANGULATION_EXPERTS
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,7 @@ from typing import get_type_hints
 
 import numpy as np
 
+from bulletform.constants import TRIANGULATION_EXPERTS
 from bulletform.occupancy import MAP_FRAMES
 from bulletform.policy.aggregation_gnn import AGGREGATIONS
 
@@ -171,7 +172,7 @@ class TrainConfig:
             "landmark_body": self.landmark_body in ("robot", "beacon"),
             "map_frame": self.map_frame in MAP_FRAMES,
             "expert": self.expert == "paper"
-            or (self.expert in ("lattice", "switched") and self.task == "triangulation"),
+            or (self.expert in TRIANGULATION_EXPERTS and self.task == "triangulation"),
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
             and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
             "blind_start_share": 0.0 <= self.blind_start_share
