@@ -735,7 +735,7 @@ def test_impairment_ranges_are_drawn_per_episode_and_bad_ones_named():
         with pytest.raises(ValueError, match=match):
             make_config({"bf16": False, "impairments": bad})
     with pytest.raises(ValueError, match="bf16 = false"):
-        make_config({"impairments": {"packet_loss": [0.0, 0.3]}})
+        make_config({"bf16": True, "impairments": {"packet_loss": [0.0, 0.3]}})
 
 
 def test_impairments_per_episode_draws_that_many_ranged_fields_and_keeps_the_fixed_ones():

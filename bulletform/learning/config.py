@@ -53,8 +53,9 @@ class TrainConfig:
     """seeds the starts, the beta coin flips, the mini-batches and the initial weights"""
     threads: int = 2
     """torch CPU threads"""
-    bf16: bool = True
-    """bfloat16 autocast for the CNN in training and in the learner's rollouts (CPU with AMX/AVX-512 bf16)"""
+    bf16: bool = False
+    """bfloat16 autocast for the CNN in training and in the learner's rollouts: faster only on a
+    CPU with AMX/AVX-512 bf16 units (others emulate it, several times slower than fp32)"""
     eval_every: int = 10
     """evaluate the policy every this many episodes (0 = only at the end)"""
     eval_trials: int = 2
