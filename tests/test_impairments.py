@@ -145,8 +145,14 @@ def test_env_off_is_todays_and_latency_delays_the_very_same_maps():
     clean, _ = _rollout()
     off, _ = _rollout(impairments={})
     late, _ = _rollout(impairments={"map_latency_steps": 2})
-    for (m0, p0), (m1, p1), (_, p2) in zip(clean, off, late, strict=True):
+    # the default LIDAR's own σ and dropout given again, bursts with no loss: nothing changes
+    # (the robustness protocol runs such points as its clean one)
+    same, _ = _rollout(
+        impairments={"lidar_noise_std_m": 0.03, "ray_dropout": 0.0, "packet_loss_burst_steps": 5}
+    )
+    for (m0, p0), (m1, p1), (_, p2), (m3, p3) in zip(clean, off, late, same, strict=True):
         assert np.array_equal(m0, m1) and np.array_equal(p0, p1) and np.array_equal(p0, p2)
+        assert np.array_equal(m0, m3) and np.array_equal(p0, p3)
     for k, (m, _) in enumerate(late):  # the clean map of step k - 2 (the first one before that)
         assert np.array_equal(m, clean[max(k - 2, 0)][0])
     assert any(not np.array_equal(clean[k][0], clean[k - 2][0]) for k in range(2, 13))

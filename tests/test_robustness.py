@@ -41,6 +41,25 @@ def test_trials_share_starts_and_the_clean_point_runs_once():
     assert {t.seed for t in trials} == {3500, 3501}  # base_seed + 100 N + s for every point
 
 
+def test_points_that_change_nothing_share_the_clean_trials():
+    """The default env's own σ (0.03 m) and dropout (0) given again, and bursts of a channel that
+    loses nothing, are the clean env (tests/test_impairments.py checks the maps are the same)."""
+    sweeps = [
+        {"field": "lidar_noise_std_m", "values": [0.03, 0.0, 0.1]},
+        {"field": "ray_dropout", "values": [0.0, 0.3]},
+        {"field": "packet_loss", "values": [0.0, 0.3], "fixed": {"packet_loss_burst_steps": 5}},
+    ]
+    trials = build_robustness_trials({**CFG, "sweeps": sweeps})
+    assert {t.impairments for t in trials} == {
+        "",
+        '{"lidar_noise_std_m": 0.0}',
+        '{"lidar_noise_std_m": 0.1}',
+        '{"ray_dropout": 0.3}',
+        '{"packet_loss": 0.3, "packet_loss_burst_steps": 5}',
+    }
+    assert len(trials) == 5 * 2 * 2
+
+
 @pytest.mark.parametrize(
     "change, match",
     [

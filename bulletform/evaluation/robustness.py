@@ -25,10 +25,25 @@ SWEEP_KEYS = {"name", "field", "values", "fixed"}
 
 
 def sweep_impairments(sweep: dict, value, num_robots: int, duration_s: float) -> str:
-    """The canonical JSON of one sweep point's impairments ("" = none), checked."""
+    """The canonical JSON of one sweep point's impairments ("" = none), checked.
+
+    Settings that leave the protocol's default env as it is are dropped, so such a point shares
+    the clean point's trials: the LIDAR's own range noise or dropout given again
+    (:class:`~bulletform.sim.lidar.LidarConfig`'s defaults) and a burst length with no loss.
+    """
+    from bulletform.sim.lidar import LidarConfig
+
     given = {**sweep.get("fixed", {}), sweep["field"]: value}
     imp = Impairments.from_any(given, num_robots=num_robots, duration_s=duration_s)
-    return json.dumps(imp.changed(), sort_keys=True) if imp.active else ""
+    changed = imp.changed()
+    lidar = LidarConfig()
+    if changed.get("lidar_noise_std_m") == lidar.noise_std_m:
+        del changed["lidar_noise_std_m"]
+    if changed.get("ray_dropout") == lidar.dropout:
+        del changed["ray_dropout"]
+    if not imp.packet_loss:
+        changed.pop("packet_loss_burst_steps", None)
+    return json.dumps(changed, sort_keys=True) if changed else ""
 
 
 def build_robustness_trials(cfg: dict) -> list[Trial]:
