@@ -41,6 +41,37 @@ def test_smoke_run_writes_checkpoint_policy_and_tensorboard(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_killed_run_keeps_its_time_up_to_its_last_checkpoint(tmp_path, monkeypatch):
+    class Killed(BaseException):  # as a SIGKILL: nothing after it runs
+        pass
+
+    real, saved = DaggerTrainer._save, []
+
+    def save(self):
+        real(self)
+        saved.append(self.episode)
+        if len(saved) == 2:
+            raise Killed
+
+    monkeypatch.setattr(DaggerTrainer, "_save", save)
+    r = tmp_path / "r"
+    args = ["--config", SMOKE, "--run-dir", str(r), "--set", "threads=1"]
+    with pytest.raises(Killed):
+        main(args)
+    record = json.loads((r / "train_summary.json").read_text())
+    (first,) = record["invocations"]
+    # killed in the second checkpoint: the first one's episode and time are on record
+    assert first["finished"] is False and first["episodes"] == 1 and first["wall_s"] > 0
+    assert record["total_wall_s"] == first["wall_s"]
+    monkeypatch.undo()
+    assert main([*args, "--resume"]) == 0
+    record = json.loads((r / "train_summary.json").read_text())
+    kept, second = record["invocations"]
+    assert kept == first and second["finished"] is True and second["episodes"] == 4
+    assert record["total_wall_s"] == pytest.approx(first["wall_s"] + second["wall_s"])
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("bf16", ["true", "false"])  # false: the learner acts through FastPolicy
 def test_resume_gives_identical_weights(tmp_path, bf16):
     sets = [f"bf16={bf16}"]

@@ -77,20 +77,35 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     t0 = time.time()
+    summary_path = Path(args.run_dir) / "train_summary.json"
+    record = json.loads(summary_path.read_text()) if summary_path.exists() else {"invocations": []}
+    # this invocation's entry is written now and at every checkpoint, so a run killed outright
+    # (SIGKILL, a machine going away) still counts its time up to its last checkpoint
+    entry = {"episodes": trainer.episode, "wall_s": 0.0, "finished": False}
+    record["invocations"].append(entry)
+
+    def write() -> None:
+        record["total_wall_s"] = sum(s["wall_s"] for s in record["invocations"])
+        record["config"] = cfg.to_dict()
+        tmp = summary_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(record, indent=2))
+        tmp.replace(summary_path)
+
+    def checkpointed(episode: int) -> None:
+        entry.update(episodes=episode, wall_s=time.time() - t0)
+        write()
+
+    write()
     try:
-        summary = trainer.train()
+        summary = trainer.train(checkpointed)
     finally:
         trainer.close()
     summary["peak_rss_mb"] = peak_rss_mb()
     summary["wall_s"] = time.time() - t0
-    summary_path = Path(args.run_dir) / "train_summary.json"
-    previous = (
-        json.loads(summary_path.read_text()) if summary_path.exists() else {"invocations": []}
-    )
-    previous["invocations"].append(summary)
-    previous["total_wall_s"] = sum(s["wall_s"] for s in previous["invocations"])
-    previous["config"] = cfg.to_dict()
-    summary_path.write_text(json.dumps(previous, indent=2))
+    summary["finished"] = True
+    entry.clear()
+    entry.update(summary)
+    write()
     print(json.dumps(summary, indent=2))
     return 130 if summary["interrupted"] else 0
 

@@ -406,7 +406,9 @@ class DaggerTrainer:
         self.history.append(row)
         self._keep()
 
-    def train(self) -> dict:
+    def train(self, on_checkpoint=None) -> dict:
+        """Run DAgger episodes until ``cfg.episodes`` (or SIGINT / SIGTERM, after the episode in
+        hand); ``on_checkpoint(episode)``, if given, is called after every checkpoint."""
         cfg = self.cfg
         stop = _StopFlag()
         old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
@@ -440,6 +442,8 @@ class DaggerTrainer:
                     bar.update(1)
                 self._save()
                 self.writer.flush()
+                if on_checkpoint is not None:
+                    on_checkpoint(self.episode)
         finally:
             bar.close()
             for s, h in old.items():
