@@ -465,6 +465,8 @@ def test_report_only_writes_a_partial_report_and_runs_nothing(tmp_path, capsys):
     assert (out / "trials.jsonl").read_text() == before  # nothing ran
     text = (out / "summary.md").read_text()
     assert "partial: 1 of 2 trials finished" in text
+    run_trials(trials, out, workers=1, resume=True)  # the other one
+    assert main(args) == 0 and "2 trials, all finished" in (out / "summary.md").read_text()
     assert main(["--report-only"]) == 2
 
 

@@ -332,7 +332,9 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: no finished trials of {args.config} in {out}", file=sys.stderr)
             return 2
         header = (
-            f"`{args.config}`, partial: {len(rows)} of {len(trials)} trials finished "
+            f"`{args.config}`, {len(rows)} trials, all finished (--report-only)"
+            if len(rows) == len(trials)
+            else f"`{args.config}`, partial: {len(rows)} of {len(trials)} trials finished "
             "(--report-only; `--resume` runs the rest)"
         )
         write_summary(rows, out, header)

@@ -203,9 +203,11 @@ def write_robustness_figure(rows: list[dict], out_dir: Path, cfg: dict) -> str:
     styles = ["-", "--", ":", "-."]
     for k, sw in enumerate(sweeps):
         ax = axes[k // cols][k % cols]
-        ticks = [
-            json.dumps(v) if not isinstance(v, (int, float)) else f"{v:g}" for v in sw["values"]
-        ]
+        ticks = [  # robot events: how many robots
+            str(len(v)) if isinstance(v, list) else json.dumps(v) if not isinstance(v, (int, float))
+            else f"{v:g}"
+            for v in sw["values"]
+        ]  # fmt: skip
         for c, lab in enumerate(labels):
             for s, n in enumerate(cfg.get("sizes", [5])):
                 pts = [
@@ -227,7 +229,7 @@ def write_robustness_figure(rows: list[dict], out_dir: Path, cfg: dict) -> str:
         ax.set_xticks(range(len(ticks)))
         ax.set_xticklabels(ticks, fontsize=7)
         if isinstance(sw["values"][0], list):
-            ax.set_xlabel(f"number of {sw['field']} entries", fontsize=8)
+            ax.set_xlabel(f"robots ({sw['field']})", fontsize=8)
         ax.set_title(sw.get("name", sw["field"]), fontsize=9)
         ax.set_yscale("log")
         ax.axhline(10, color="grey", lw=0.8, ls="--")
