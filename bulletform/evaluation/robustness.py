@@ -187,6 +187,13 @@ def write_robustness_summary(rows: list[dict], out_dir: Path, header: str, cfg: 
     return save_report(out_dir, lines, rows)
 
 
+def _tick(value) -> str:
+    """A sweep value on the figure's axis: a number, or for robot events how many robots."""
+    if isinstance(value, list):
+        return str(len(value))
+    return f"{value:g}" if isinstance(value, (int, float)) else json.dumps(value)
+
+
 def write_robustness_figure(rows: list[dict], out_dir: Path, cfg: dict) -> str:
     """``robustness.png``: one panel per sweep, median Ē_g/d* against the strength, one curve per
     controller and team size (markers: success@10 % below 90 % hollow)."""
@@ -203,11 +210,7 @@ def write_robustness_figure(rows: list[dict], out_dir: Path, cfg: dict) -> str:
     styles = ["-", "--", ":", "-."]
     for k, sw in enumerate(sweeps):
         ax = axes[k // cols][k % cols]
-        ticks = [  # robot events: how many robots
-            str(len(v)) if isinstance(v, list) else json.dumps(v) if not isinstance(v, (int, float))
-            else f"{v:g}"
-            for v in sw["values"]
-        ]  # fmt: skip
+        ticks = [_tick(v) for v in sw["values"]]
         for c, lab in enumerate(labels):
             for s, n in enumerate(cfg.get("sizes", [5])):
                 pts = [
