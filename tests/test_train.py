@@ -342,7 +342,7 @@ def _hidden_by_hand(info) -> bool:
 def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(tmp_path):
 
     from bulletform.evaluation.rollout import make_env
-    from bulletform.learning.dagger import _episode_seed
+    from bulletform.learning.collect import episode_seed
 
     # seed 5's first training start has the left landmark out of every map for part of 3 s
     sets = ["episodes=1", "threads=1", "task=line", "seed=5", "max_episode_s=3.0"]
@@ -360,7 +360,7 @@ def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(
     # independent count: the expert drives episode 1 (beta = 1); a landmark is in view when its
     # body-frame offset from some mobile robot lies in [-5, 5) m on both axes
     env = make_env("line", observe=False)
-    _, info = env.reset(seed=_episode_seed(5, 1))
+    _, info = env.reset(seed=episode_seed(5, 1))
     in_view = 0
     for _ in range(60):
         in_view += not _hidden_by_hand(info)
@@ -374,7 +374,7 @@ def test_skip_unobservable_keeps_only_snapshots_with_every_landmark_in_some_map(
 @pytest.mark.slow
 def test_hidden_start_share_redraws_starts_until_a_landmark_is_out_of_every_map(tmp_path):
     from bulletform.evaluation.rollout import make_env
-    from bulletform.learning.dagger import _episode_seed
+    from bulletform.learning.collect import episode_seed
 
     sets = ["threads=1", "task=line", "seed=3", "eval_trials=0"]
     plain = DaggerTrainer(load_config(SMOKE, sets), tmp_path / "plain")
@@ -384,7 +384,7 @@ def test_hidden_start_share_redraws_starts_until_a_landmark_is_out_of_every_map(
     try:
         redrawn = 0
         for e in range(1, 13):
-            _, ref = env.reset(seed=_episode_seed(3, e))
+            _, ref = env.reset(seed=episode_seed(3, e))
             _, p = plain.start(e)
             assert (p["positions"] == ref["positions"]).all()  # share 0: the paper's start
             _, a = every.start(e)
@@ -419,7 +419,7 @@ def _blind_by_hand(info) -> bool:
 @pytest.mark.slow
 def test_blind_start_share_redraws_starts_until_some_robot_sees_no_other(tmp_path):
     from bulletform.evaluation.rollout import make_env
-    from bulletform.learning.dagger import _episode_seed
+    from bulletform.learning.collect import episode_seed
 
     sets = ["threads=1", "task=line", "seed=3", "eval_trials=0"]
     every = DaggerTrainer(load_config(SMOKE, sets + ["blind_start_share=1"]), tmp_path / "all")
@@ -429,7 +429,7 @@ def test_blind_start_share_redraws_starts_until_some_robot_sees_no_other(tmp_pat
     )
     env = make_env("line", observe=False)
     try:
-        plain = [env.reset(seed=_episode_seed(3, e))[1] for e in range(1, 9)]
+        plain = [env.reset(seed=episode_seed(3, e))[1] for e in range(1, 9)]
         assert sum(_blind_by_hand(p) for p in plain) < 4  # about 4 % of the paper's starts
         kinds = set()
         for e in range(1, 9):

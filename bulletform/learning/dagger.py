@@ -22,7 +22,6 @@ from tqdm import tqdm
 from bulletform.evaluation.rollout import run_trial
 from bulletform.learning.batch import draw_records, mirror_team, team_batch
 from bulletform.learning.collect import (
-    HIDDEN_START_TRIES,  # noqa: F401  (re-exported)
     Collector,
     collect_episode,
     episode_seed,
@@ -61,9 +60,6 @@ def peak_rss_mb() -> float:
 def kept_policy(run_dir: str | Path, episode: int) -> Path:
     """Where a run keeps the policy of episode ``episode`` (``TrainConfig.keep_every``)."""
     return Path(run_dir) / KEPT / f"ep{episode:04d}.pt"
-
-
-_episode_seed = episode_seed  # older name
 
 
 def mirrored(maps: np.ndarray, act: np.ndarray, flip: np.ndarray):
@@ -421,14 +417,14 @@ class DaggerTrainer:
                 tc = time.time()
                 if cfg.episodes_per_round == 1 and not cfg.workers:  # Algorithm 1 as written
                     rng = np.random.default_rng([cfg.seed, first])
-                    torch.manual_seed(_episode_seed(cfg.seed, first))
+                    torch.manual_seed(episode_seed(cfg.seed, first))
                     done = [(self.collect(first, rng), rng)]
                 else:
                     done = self.collect_round(episodes)
                 collect_s = (time.time() - tc) / len(episodes)  # a round's time, shared
                 round_samples = sum(stats["samples"] for stats, _ in done)
                 for e, (stats, rng) in zip(episodes, done, strict=True):
-                    torch.manual_seed(_episode_seed(cfg.seed, e))
+                    torch.manual_seed(episode_seed(cfg.seed, e))
                     tu = time.time()
                     loss = self.update(rng) if self.D.count else float("nan")
                     update_s = time.time() - tu
