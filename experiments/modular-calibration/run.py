@@ -5,6 +5,10 @@ the centroid of its map cells (along the line of sight) its true centre lies.
 Part 2: ``detect_robots`` on every robot's map of 20 random env starts of 9 robots (seeds
 0-19, clean LIDAR): error of each robot's nearest estimate, robots missed (no estimate within
 0.4 m: occluded or merged), estimates matching no robot.
+Part 3: the radial error of ``detect_robots`` (estimate minus truth along the line of sight, so
+positive = the neighbour looks farther than it is) against range and LIDAR range noise σ: one
+P3-DX at 40 random bearings and headings per range, then the 5 robots of a triangulated patch
+with 2 m edges (the formation's own geometry). Why the baseline's error falls as σ grows.
 
     python experiments/modular-calibration/run.py
 """
@@ -67,6 +71,70 @@ def main() -> None:
         f"matching none; error median {np.median(e):.3f} m, 90th percentile "
         f"{np.percentile(e, 90):.3f} m, max {e.max():.3f} m"
     )
+
+    bias_against_noise()
+
+
+def radial_errors(env, rng, positions, tries: int) -> list[float]:
+    """Radial errors (m) of every robot's nearest estimate within 0.4 m of each other robot."""
+    out = []
+    for t in range(tries):
+        n = len(positions)
+        head = rng.uniform(0, 2 * np.pi, n)
+        obs, info = env.reset(seed=t, options={"positions": positions(rng), "headings": head})
+        for i in range(n):
+            truth = np.delete(body_frame(info["positions"], info["headings"], i), i, 0)
+            est = detect_robots(np.asarray(obs["occupancy"][i]))
+            if len(est) == 0:
+                continue
+            for p in truth:
+                e = est[np.linalg.norm(est - p, axis=1).argmin()] - p
+                if np.linalg.norm(e) < 0.4:
+                    out.append(float(e @ p / np.linalg.norm(p)))
+    return out
+
+
+class _Pair:
+    """Two robots: the observer at the origin, the other ``r`` m away at a random bearing."""
+
+    def __init__(self, r: float):
+        self.r = r
+
+    def __len__(self) -> int:
+        return 2
+
+    def __call__(self, rng) -> np.ndarray:
+        a = rng.uniform(-np.pi, np.pi)
+        return np.array([[0.0, 0.0], [self.r * np.cos(a), self.r * np.sin(a)]])
+
+
+class _Patch:
+    """Five robots on a triangular lattice of 2 m edges, each moved by N(0, 5 cm)."""
+
+    base = np.array([[0, 0], [2, 0], [1, np.sqrt(3)], [3, np.sqrt(3)], [-1, np.sqrt(3)]])
+
+    def __len__(self) -> int:
+        return 5
+
+    def __call__(self, rng) -> np.ndarray:
+        return self.base + rng.normal(0.0, 0.05, self.base.shape)
+
+
+def bias_against_noise() -> None:
+    ranges = [1.0, 1.5, 2.0, 2.5, 3.0, 4.0]
+    print("mean radial error, cm (+ = looks farther):")
+    print("| σ m | " + " | ".join(f"{r} m" for r in ranges) + " | 2 m patch of 5 |")
+    print("|---" * (len(ranges) + 2) + "|")
+    for sigma in [0.0, 0.03, 0.1, 0.2]:
+        cells = []
+        env = FormationEnv(num_robots=2, lidar={"noise_std_m": sigma})
+        for r in ranges:
+            cells.append(np.mean(radial_errors(env, np.random.default_rng(1), _Pair(r), 40)))
+        env.close()
+        env = FormationEnv(num_robots=5, lidar={"noise_std_m": sigma})
+        cells.append(np.mean(radial_errors(env, np.random.default_rng(1), _Patch(), 10)))
+        env.close()
+        print(f"| {sigma} | " + " | ".join(f"{100 * c:+.1f}" for c in cells) + " |")
 
 
 if __name__ == "__main__":
