@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from bulletform.learning.batch import draw_records, mirror_team, team_batch
+from bulletform.learning.batch import draw_one_size, draw_records, mirror_team, team_batch
 from bulletform.policy.model import FormationPolicy, PolicyConfig, gso_to_edge_index
 
 
@@ -65,3 +65,23 @@ def test_draw_records_stops_at_the_first_record_that_fills_the_batch():
         drawn = [int(replay.integers(0, len(sizes))) for _ in range(len(idx))]
         assert sorted(drawn) == idx.tolist()  # the same draws, sorted
         assert sizes[drawn].sum() >= 16 and sizes[drawn[:-1]].sum() < 16
+
+
+def test_one_size_batches_give_every_listed_size_its_share_whatever_its_records():
+    # size 5 has 1000 records, size 20 three, size 9 none yet: 5 and 20 alternate evenly
+    records_of = {5: np.arange(1000), 20: np.array([1000, 1003, 1007]), 9: np.array([], int)}
+    rng = np.random.default_rng(0)
+    drawn = {5: 0, 20: 0}
+    for _ in range(4000):
+        idx = draw_one_size(rng, (5, 9, 20), records_of, 16)
+        size = 5 if idx.max() < 1000 else 20
+        assert np.isin(idx, records_of[size]).all()  # one size per batch
+        assert len(idx) == {5: 4, 20: 1}[size]  # ceil(16 / size) snapshots
+        assert np.array_equal(idx, np.sort(idx))
+        drawn[size] += 1
+    assert 1850 < drawn[5] < 2150  # binomial(4000, 1/2): SD 32
+    # a repeated entry weighs its size: (5, 5, 20) gives 5 two batches in three
+    fives = sum(draw_one_size(rng, (5, 5, 20), records_of, 16).max() < 1000 for _ in range(3000))
+    assert 1900 < fives < 2100
+    with pytest.raises(ValueError, match="no records"):
+        draw_one_size(rng, (9,), records_of, 16)

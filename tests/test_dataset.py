@@ -87,6 +87,8 @@ def test_mixed_sizes_read_back_in_the_order_appended_and_truncate_together(tmp_p
     d.close()
     again = MixedTeamDataset(tmp_path / "d", [4, 7, 9])
     assert again.team_size(np.arange(5)).tolist() == [4, 7, 4, 4, 9]
+    by_size = again.records_of()  # against the order written above, by hand
+    assert {n: r.tolist() for n, r in by_size.items()} == {4: [0, 2, 3], 7: [1], 9: [4]}
     (m9, _, _), (m7, _, _) = again.get_teams(np.array([4, 1]))
     assert np.array_equal(m9, recs[5][0]) and np.array_equal(m7, recs[1][0])
     again.close()

@@ -705,6 +705,30 @@ def test_team_sizes_take_a_list_or_a_range_and_bad_ones_are_named():
         make_config({"task": "line", "team_sizes": [5, 7]})
     with pytest.raises(ValueError, match="prior_data"):
         make_config({"team_sizes": [4, 5], "prior_data": "runs/x/dataset"})
+    assert load_config(SMOKE, ["team_sizes=[4, 6]", "batch_by_team_size=true"]).batch_by_team_size
+    with pytest.raises(ValueError, match="batch_by_team_size"):
+        make_config({"batch_by_team_size": True})  # one size only: nothing to balance
+
+
+def test_one_size_batches_reach_the_learner(tmp_path, rng):
+    cfg = load_config(SMOKE, ["team_sizes=[4, 7]", "batch_by_team_size=true", "threads=1"])
+    t = DaggerTrainer(cfg, tmp_path / "r")
+    try:
+        for n in [4] * 30 + [7] * 2:  # many small-team records, few large ones
+            gso = (1 - np.eye(n)).astype(np.float32)
+            maps = (rng.random((n, 100, 100)) < 0.02).astype(np.uint8)
+            t.data.append(maps, gso, rng.uniform(-1, 1, (n, 2)).astype(np.float32))
+        t.data.flush()
+        t._records_of = t.D.records_of()
+        sizes = []
+        for _ in range(200):
+            records, masks = t._draw_batch(rng)
+            assert len({len(r[0]) for r in records}) == 1  # one team size per batch
+            sizes.append(len(records[0][0]))
+        assert 70 < sizes.count(7) < 130  # half the batches, though 2 of 32 records
+        assert np.isfinite(t.update(rng))
+    finally:
+        t.close()
 
 
 def test_episode_team_sizes_are_drawn_per_episode_from_the_list():

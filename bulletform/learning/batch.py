@@ -68,3 +68,21 @@ def draw_records(
         idx.append(i)
         robots += mobile_of(int(team_size(np.array([i]))[0]))
     return np.sort(np.asarray(idx, dtype=np.int64))
+
+
+def draw_one_size(
+    rng: np.random.Generator, team_sizes: tuple[int, ...], records_of: dict[int, np.ndarray],
+    batch_size: int,
+) -> np.ndarray:  # fmt: skip
+    """Record indices of a mini-batch of one team size, sorted: an entry of ``team_sizes`` drawn
+    uniformly (repeats weight a size; sizes with no records yet are skipped), then
+    ``ceil(batch_size / size)`` records of that size drawn uniformly (with replacement) from
+    ``records_of[size]``. Every size then gets its share of the updates whatever its number of
+    records or of robots per record."""
+    present = [n for n in team_sizes if len(records_of.get(n, ())) > 0]
+    if not present:
+        raise ValueError(f"no records of any team size in {sorted(set(team_sizes))}")
+    n = present[int(rng.integers(len(present)))]
+    pool = np.asarray(records_of[n], dtype=np.int64)
+    picks = rng.integers(0, len(pool), -(-batch_size // n))
+    return np.sort(pool[picks])

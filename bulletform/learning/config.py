@@ -29,6 +29,11 @@ class TrainConfig:
     [4, 5, 8, 12], repeats weight a size) or inclusive range ("4-12"); each mini-batch then mixes
     whole-team snapshots of different sizes. Empty (the default) = every episode has
     ``num_robots`` robots, as in the paper"""
+    batch_by_team_size: bool = False
+    """with ``team_sizes``: each mini-batch holds snapshots of one team size, drawn from
+    ``team_sizes`` (repeats weight a size), so every size gets its share of the updates however
+    many records and robots it has (large teams run longer and fill a batch alone); false = the
+    records are drawn uniformly from D, so the updates weigh sizes by their robots in D"""
     episodes: int = 200
     """E, DAgger episodes (paper: 200)"""
     max_episode_s: float = 200.0
@@ -152,6 +157,7 @@ class TrainConfig:
                 for n in self.team_sizes
             )
             and (not self.team_sizes or self.task == "triangulation"),
+            "batch_by_team_size": not self.batch_by_team_size or bool(self.team_sizes),
             "episodes": self.episodes >= 1,
             "max_episode_s": self.max_episode_s > 0,
             "sample_every_s": self.sample_every_s > 0,

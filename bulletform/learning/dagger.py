@@ -20,7 +20,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from bulletform.evaluation.rollout import run_trial
-from bulletform.learning.batch import draw_records, mirror_team, team_batch
+from bulletform.learning.batch import draw_one_size, draw_records, mirror_team, team_batch
 from bulletform.learning.collect import (
     Collector,
     collect_episode,
@@ -289,9 +289,13 @@ class DaggerTrainer:
     def _draw_batch(self, rng: np.random.Generator):
         """One mini-batch's teams, mirrored as ``mirror_augment`` draws, and their mobile masks:
         ``ceil(B / mobile robots)`` records of a single-size run, or for ``team_sizes`` records
-        drawn until they hold B mobile robots (:func:`~bulletform.learning.batch.draw_records`)."""
+        drawn until they hold B mobile robots (:func:`~bulletform.learning.batch.draw_records`),
+        or with ``batch_by_team_size`` records of one drawn size
+        (:func:`~bulletform.learning.batch.draw_one_size`)."""
         cfg = self.cfg
-        if cfg.team_sizes:
+        if cfg.batch_by_team_size:
+            idx = draw_one_size(rng, cfg.team_sizes, self._records_of, cfg.batch_size)
+        elif cfg.team_sizes:
             idx = draw_records(rng, self.D.count, self.D.team_size, lambda n: n, cfg.batch_size)
         else:
             teams = max(1, math.ceil(cfg.batch_size / int(self.mobile.sum())))
@@ -307,6 +311,8 @@ class DaggerTrainer:
         cfg = self.cfg
         self.model.train()
         losses = []
+        if cfg.batch_by_team_size:
+            self._records_of = self.D.records_of()  # D does not grow during the updates
         for _ in range(cfg.updates_per_episode):
             batch = team_batch(*self._draw_batch(rng))
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):

@@ -172,6 +172,11 @@ class MixedTeamDataset:
             seen[n] += 1
         return local
 
+    def records_of(self) -> dict[int, np.ndarray]:
+        """Per team size, the indices of its records in the whole run, ascending."""
+        order = np.asarray(self.order, dtype=np.int64)
+        return {n: np.flatnonzero(order == n) for n in self.sizes}
+
     @property
     def count(self) -> int:
         return len(self.order)
