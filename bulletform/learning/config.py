@@ -32,8 +32,8 @@ class TrainConfig:
     batch_by_team_size: bool = False
     """with ``team_sizes``: each mini-batch holds snapshots of one team size, drawn from
     ``team_sizes`` (repeats weight a size), so every size gets its share of the updates however
-    many records and robots it has (large teams run longer and fill a batch alone); false = the
-    records are drawn uniformly from D, so the updates weigh sizes by their robots in D"""
+    many records and robots it has; false = the records are drawn uniformly from D, so the
+    updates weigh sizes by their robots in D (a team of 20 fills a batch alone)"""
     episodes: int = 200
     """E, DAgger episodes (paper: 200)"""
     max_episode_s: float = 200.0
