@@ -75,13 +75,14 @@ def main() -> None:
     bias_against_noise()
 
 
-def radial_errors(env, rng, positions, tries: int) -> list[float]:
-    """Radial errors (m) of every robot's nearest estimate within 0.4 m of each other robot."""
+def radial_errors(env, rng, draw_positions, tries: int) -> list[float]:
+    """Radial errors (m) of every robot's nearest estimate within 0.4 m of each other robot, over
+    ``tries`` resets at ``draw_positions(rng)`` with random headings."""
     out = []
     for t in range(tries):
-        n = len(positions)
+        n = env.num_robots
         head = rng.uniform(0, 2 * np.pi, n)
-        obs, info = env.reset(seed=t, options={"positions": positions(rng), "headings": head})
+        obs, info = env.reset(seed=t, options={"positions": draw_positions(rng), "headings": head})
         for i in range(n):
             truth = np.delete(body_frame(info["positions"], info["headings"], i), i, 0)
             est = detect_robots(np.asarray(obs["occupancy"][i]))
@@ -94,30 +95,23 @@ def radial_errors(env, rng, positions, tries: int) -> list[float]:
     return out
 
 
-class _Pair:
+def pair_at(r: float):
     """Two robots: the observer at the origin, the other ``r`` m away at a random bearing."""
 
-    def __init__(self, r: float):
-        self.r = r
-
-    def __len__(self) -> int:
-        return 2
-
-    def __call__(self, rng) -> np.ndarray:
+    def draw(rng) -> np.ndarray:
         a = rng.uniform(-np.pi, np.pi)
-        return np.array([[0.0, 0.0], [self.r * np.cos(a), self.r * np.sin(a)]])
+        return np.array([[0.0, 0.0], [r * np.cos(a), r * np.sin(a)]])
+
+    return draw
 
 
-class _Patch:
-    """Five robots on a triangular lattice of 2 m edges, each moved by N(0, 5 cm)."""
+PATCH = np.array([[0, 0], [2, 0], [1, np.sqrt(3)], [3, np.sqrt(3)], [-1, np.sqrt(3)]])
+"""five robots on a triangular lattice of 2 m edges"""
 
-    base = np.array([[0, 0], [2, 0], [1, np.sqrt(3)], [3, np.sqrt(3)], [-1, np.sqrt(3)]])
 
-    def __len__(self) -> int:
-        return 5
-
-    def __call__(self, rng) -> np.ndarray:
-        return self.base + rng.normal(0.0, 0.05, self.base.shape)
+def patch(rng) -> np.ndarray:
+    """:data:`PATCH`, each robot moved by N(0, 5 cm)."""
+    return PATCH + rng.normal(0.0, 0.05, PATCH.shape)
 
 
 def bias_against_noise() -> None:
@@ -129,10 +123,10 @@ def bias_against_noise() -> None:
         cells = []
         env = FormationEnv(num_robots=2, lidar={"noise_std_m": sigma})
         for r in ranges:
-            cells.append(np.mean(radial_errors(env, np.random.default_rng(1), _Pair(r), 40)))
+            cells.append(np.mean(radial_errors(env, np.random.default_rng(1), pair_at(r), 40)))
         env.close()
         env = FormationEnv(num_robots=5, lidar={"noise_std_m": sigma})
-        cells.append(np.mean(radial_errors(env, np.random.default_rng(1), _Patch(), 10)))
+        cells.append(np.mean(radial_errors(env, np.random.default_rng(1), patch, 10)))
         env.close()
         print(f"| {sigma} | " + " | ".join(f"{100 * c:+.1f}" for c in cells) + " |")
 
