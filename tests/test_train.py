@@ -719,10 +719,10 @@ def test_one_size_batches_reach_the_learner(tmp_path, rng):
             maps = (rng.random((n, 100, 100)) < 0.02).astype(np.uint8)
             t.data.append(maps, gso, rng.uniform(-1, 1, (n, 2)).astype(np.float32))
         t.data.flush()
-        t._records_of = t.D.records_of()
+        records_of = t.D.records_of()
         sizes = []
         for _ in range(200):
-            records, masks = t._draw_batch(rng)
+            records, masks = t._draw_batch(rng, records_of)
             assert len({len(r[0]) for r in records}) == 1  # one team size per batch
             sizes.append(len(records[0][0]))
         assert 70 < sizes.count(7) < 130  # half the batches, though 2 of 32 records

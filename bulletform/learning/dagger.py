@@ -286,15 +286,15 @@ class DaggerTrainer:
             out.append((stats, rng))
         return out
 
-    def _draw_batch(self, rng: np.random.Generator):
+    def _draw_batch(self, rng: np.random.Generator, records_of: dict | None = None):
         """One mini-batch's teams, mirrored as ``mirror_augment`` draws, and their mobile masks:
         ``ceil(B / mobile robots)`` records of a single-size run, or for ``team_sizes`` records
         drawn until they hold B mobile robots (:func:`~bulletform.learning.batch.draw_records`),
         or with ``batch_by_team_size`` records of one drawn size
-        (:func:`~bulletform.learning.batch.draw_one_size`)."""
+        (:func:`~bulletform.learning.batch.draw_one_size`; ``records_of``: D's records per size)."""
         cfg = self.cfg
         if cfg.batch_by_team_size:
-            idx = draw_one_size(rng, cfg.team_sizes, self._records_of, cfg.batch_size)
+            idx = draw_one_size(rng, cfg.team_sizes, records_of, cfg.batch_size)
         elif cfg.team_sizes:
             idx = draw_records(rng, self.D.count, self.D.team_size, lambda n: n, cfg.batch_size)
         else:
@@ -311,10 +311,9 @@ class DaggerTrainer:
         cfg = self.cfg
         self.model.train()
         losses = []
-        if cfg.batch_by_team_size:
-            self._records_of = self.D.records_of()  # D does not grow during the updates
+        records_of = self.D.records_of() if cfg.batch_by_team_size else None  # D is fixed here
         for _ in range(cfg.updates_per_episode):
-            batch = team_batch(*self._draw_batch(rng))
+            batch = team_batch(*self._draw_batch(rng, records_of))
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 pred = self.train_forward(batch.maps, batch.edge_index)
             loss = F.mse_loss(
