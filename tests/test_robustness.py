@@ -91,6 +91,26 @@ def test_the_committed_protocol_loads_and_builds():
     }
 
 
+def test_the_committed_partial_protocols_are_parts_of_the_full_ones():
+    """reports/*/protocol-*.toml ran first into the folder the full protocol resumes into: each of
+    their trials must be a trial of the full protocol (same key), so --resume keeps it."""
+    from bulletform.evaluation.scale import build_scale_trials
+
+    pairs = [
+        (build_robustness_trials, "reports/robustness/protocol-n5.toml", "evaluate/robustness.toml"),
+        (build_scale_trials, "reports/scale/protocol-experts.toml", "evaluate/scale.toml"),
+    ]
+    for build, part, full in pairs:
+        part_keys = {t.key for t in build(load_protocol(part))}
+        full_trials = build(load_protocol(full))
+        assert part_keys and part_keys < {t.key for t in full_trials}, part
+    n5 = build_robustness_trials(load_protocol("reports/robustness/protocol-n5.toml"))
+    assert {t.num_robots for t in n5} == {5}
+    experts = build_scale_trials(load_protocol("reports/scale/protocol-experts.toml"))
+    assert {t.controller for t in experts} == {"expert"}
+    assert len(experts) == 2 * (6 * 20 + 3 * 20 + 2 * 5)
+
+
 def test_recovery_time_by_hand():
     t = np.arange(0, 10.5, 0.5)
     e = np.where((t >= 4) & (t < 6.5), 0.3, 0.02)  # a robot stops at 4 s; back below at 6.5 s
