@@ -97,7 +97,11 @@ def test_the_committed_partial_protocols_are_parts_of_the_full_ones():
     from bulletform.evaluation.scale import build_scale_trials
 
     pairs = [
-        (build_robustness_trials, "reports/robustness/protocol-n5.toml", "evaluate/robustness.toml"),
+        (
+            build_robustness_trials,
+            "reports/robustness/protocol-n5.toml",
+            "evaluate/robustness.toml",
+        ),
         (build_scale_trials, "reports/scale/protocol-experts.toml", "evaluate/scale.toml"),
     ]
     for build, part, full in pairs:
