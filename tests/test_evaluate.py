@@ -496,6 +496,28 @@ def test_expert_flag_refused_where_it_means_nothing(capsys):
     assert "--expert is for a one-off run" in capsys.readouterr().err
 
 
+def test_every_controller_on_a_start_gets_its_own_record_file():
+    from bulletform.evaluation.protocol import record_name
+
+    base = {"group": "scale", "task": "triangulation", "num_robots": 20, "seed": 3000}
+    rows = [
+        {**base, "controller": "expert", "expert": "paper"},
+        {**base, "controller": "expert", "expert": "lattice"},
+        {**base, "controller": "modular"},
+        {**base, "controller": "triangulation"},
+        {**base, "controller": "triangulation-robust"},
+        {**base, "controller": "runs/a/policy.pt"},
+        {**base, "controller": "runs/b/policy.pt"},
+    ]
+    names = [record_name(r) for r in rows]
+    assert len(set(names)) == len(names)
+    # the names the committed reports already use are kept
+    assert names[0] == "scale_triangulation_expert_N20_s3000.npz"
+    assert names[3] == "scale_triangulation_learned_N20_s3000.npz"
+    assert names[1] == "scale_triangulation_expert-lattice_N20_s3000.npz"
+    assert all("/" not in n for n in names)
+
+
 def test_scale_protocol_runs_every_controller_on_the_same_starts(tmp_path, capsys):
     cfg = tmp_path / "scale.toml"
     cfg.write_text(

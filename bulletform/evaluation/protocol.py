@@ -11,6 +11,7 @@ weights), so a report never mixes two versions of a policy.
 from __future__ import annotations
 
 import json
+import re
 import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
@@ -200,10 +201,25 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
     return {**asdict(trial), **res, **extra, "key": trial.key}, rec, frames
 
 
+def record_name(row: dict) -> str:
+    """The episode file of a recorded trial: one per controller, so two teachers or two policies
+    on the same start never share one ("expert-lattice", "learned" for the task's shipped
+    policy, "learned-<policy>" for any other)."""
+    ctrl = row["controller"]
+    if ctrl in BUILTIN_CONTROLLERS:
+        who = ctrl
+        if ctrl == "expert" and row.get("expert", "paper") != "paper":
+            who += f"-{row['expert']}"
+    elif ctrl == row["task"]:
+        who = "learned"
+    else:
+        who = "learned-" + re.sub(r"[^A-Za-z0-9.]+", "-", ctrl).strip("-")
+    return f"{row['group']}_{row['task']}_{who}_N{row['num_robots']}_s{row['seed']}.npz"
+
+
 def _save_record(row: dict, rec, records_dir: Path) -> dict:
     if rec is not None:
-        who = row["controller"] if row["controller"] in BUILTIN_CONTROLLERS else "learned"
-        name = f"{row['group']}_{row['task']}_{who}_N{row['num_robots']}_s{row['seed']}.npz"
+        name = record_name(row)
         rec.save(records_dir / name)
         row["record"] = name
     return row
