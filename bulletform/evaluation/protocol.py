@@ -213,7 +213,7 @@ def record_name(row: dict) -> str:
     elif ctrl == row["task"]:
         who = "learned"
     else:
-        who = "learned-" + re.sub(r"[^A-Za-z0-9.]+", "-", ctrl).strip("-")
+        who = "learned-" + re.sub(r"[^A-Za-z0-9]+", "-", ctrl).strip("-")
     return f"{row['group']}_{row['task']}_{who}_N{row['num_robots']}_s{row['seed']}.npz"
 
 
