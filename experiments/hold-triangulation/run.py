@@ -18,10 +18,7 @@ import argparse
 
 import numpy as np
 
-from bulletform.graph import gabriel_edges
 from bulletform.policy.checkpoint import load_policy
-
-D_STAR_M = 2.0
 
 
 def strip_of_triangles(edge_m: float) -> np.ndarray:
@@ -31,11 +28,10 @@ def strip_of_triangles(edge_m: float) -> np.ndarray:
     return pos - pos.mean(axis=0)
 
 
-def mean_edge(positions: np.ndarray) -> tuple[float, float]:
-    """Mean Gabriel edge length (m) and mean |d - d*| / d* over the Gabriel edges."""
-    e = gabriel_edges(positions)
-    d = np.linalg.norm(positions[e[:, 0]] - positions[e[:, 1]], axis=1)
-    return float(d.mean()), float(np.abs(d - D_STAR_M).mean() / D_STAR_M)
+def mean_edge(info: dict) -> float:
+    """Mean length (m) of the env's Gabriel edges ``info["edges"]`` at ``info["positions"]``."""
+    p, e = np.asarray(info["positions"]), info["edges"].array
+    return float(np.linalg.norm(p[e[:, 0]] - p[e[:, 1]], axis=1).mean())
 
 
 def main(argv=None) -> int:
@@ -55,7 +51,7 @@ def main(argv=None) -> int:
             policy.reset()
             for _ in range(steps):
                 obs, _, _, _, info = env.step(policy.act(obs))
-            rows.append(mean_edge(np.asarray(info["positions"])))
+            rows.append((mean_edge(info), info["formation_error"]))
         edges = ", ".join(f"{m:.3f}" for m, _ in rows)
         errs = ", ".join(f"{100 * e:.2f}" for _, e in rows)
         print(f"{args.policy}: start edge {a:.2f} m -> mean edge {edges} m; E_g/d* {errs} %")
