@@ -114,7 +114,12 @@ def test_cli_bad_input(tmp_path, capsys):
 def test_reports_say_what_team_sizes_the_learned_policy_was_trained_with(tmp_path):
     """The heading comes from the weights' ``trained_num_robots``, not a fixed N = 5."""
     paths = {}
-    for name, sizes in (("five", 5), ("range", [4, 5, 6, 7]), ("list", [4, 9, 12])):
+    for name, sizes in (
+        ("five", 5),
+        ("range", [4, 5, 6, 7]),
+        ("list", [4, 9, 12]),
+        ("draws", [9, 4, 5, 5, 6, 7, 8, 20]),  # a team_sizes draw list: repeats and any order
+    ):
         paths[name] = tmp_path / f"{name}.pt"
         save_policy(
             paths[name], FormationPolicy(), {"task": "triangulation", "trained_num_robots": sizes}
@@ -123,6 +128,10 @@ def test_reports_say_what_team_sizes_the_learned_policy_was_trained_with(tmp_pat
     assert trained_with(rows("five")) == "trained with N = 5"
     assert trained_with(rows("range")) == "trained with N = 4–7"
     assert trained_with(rows("list")) == "trained with N = 4, 9, 12"
+    assert trained_with(rows("draws")) == "trained with N = 4, 5, 6, 7, 8, 9, 20"
+    scal = [{"group": "scalability", "controller": str(paths["range"])}]
+    assert trained_with(rows("five") + scal, ("table2",)) == "trained with N = 5"
+    assert trained_with(rows("five") + scal, ("scalability",)) == "trained with N = 4–7"
     assert trained_with(rows("five", "range")) in (
         "trained with N = 5 / N = 4–7",
         "trained with N = 4–7 / N = 5",
@@ -185,6 +194,17 @@ def test_protocol_sizes():
     # one animated trial: the first learned start of N = 5
     gif = [t for t in trials if t.animate]
     assert [(t.num_robots, t.controller, t.seed) for t in gif] == [(5, "triangulation", 1500)]
+    assert {t.controller for t in trials if t.group == "scalability"} == {"triangulation"}
+    # [policies] scalability names the network of the rows beyond the paper's sizes only
+    other = build_trials({"trials": 1, "sizes": [5], "expert_sizes": [], "shape_trials": 1,
+                          "scalability_sizes": [12], "policies": {"scalability": "x.pt"}})  # fmt: skip
+    by_group = {(t.group, t.task): t.controller for t in other if t.controller != "expert"}
+    assert by_group == {
+        ("table2", "triangulation"): "triangulation",
+        ("scalability", "triangulation"): "x.pt",
+        ("shapes", "line"): "line",
+        ("shapes", "circle"): "circle",
+    }
 
 
 @pytest.mark.slow

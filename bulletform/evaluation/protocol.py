@@ -126,7 +126,7 @@ def build_trials(cfg: dict) -> list[Trial]:
                 Trial(
                     "scalability",
                     "triangulation",
-                    pol["triangulation"],
+                    pol.get("scalability", pol["triangulation"]),
                     n,
                     seed0 + 100 * n + s,
                     dur,

@@ -63,10 +63,12 @@ def trained_with(results: list[dict], groups=("table2", "scalability")) -> str:
             sizes = read_checkpoint(resolve(name)).get("metadata", {}).get("trained_num_robots")
         except (FileNotFoundError, ValueError, OSError):
             sizes = None
+        if sizes and not isinstance(sizes, int):
+            sizes = sorted(set(sizes))  # a draw list repeats sizes to weight them
         if isinstance(sizes, int):
             label = f"N = {sizes}"
-        elif sizes and list(sizes) == list(range(min(sizes), max(sizes) + 1)):
-            label = f"N = {min(sizes)}–{max(sizes)}"
+        elif sizes and sizes == list(range(sizes[0], sizes[-1] + 1)):
+            label = f"N = {sizes[0]}–{sizes[-1]}"
         elif sizes:
             label = "N = " + ", ".join(str(n) for n in sizes)
         else:
@@ -183,7 +185,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     listed = ", ".join(f"{c} ({n})" for c, n in sorted(physics.items()))
     lines += [f"Trials per physics (settings, URDFs' SHA-256): {listed}.", ""]
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
-    trained = trained_with(results)
+    trained = trained_with(results, ("table2",))
     for expert in (False, True):
         name = "expert" if expert else f"learned policy ({trained})"
         lines += [
@@ -229,8 +231,10 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
         ]
     scal = [r for r in results if r["group"] == "scalability"]
     if scal:
+        names = ", ".join(f"`{c}`" for c in sorted({r["controller"] for r in scal}))
         lines += [
-            f"## Scalability beyond the paper (policy {trained})",
+            f"## Scalability beyond the paper (policy {names}, "
+            f"{trained_with(results, ('scalability',))})",
             "",
             "| N | trials | success 10 % | median Ē_g/d* % |",
             "|---|---|---|---|",
@@ -317,7 +321,7 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
         _box_figure(
             by_n,
             "number of robots N",
-            f"Learned policy ({trained_with(results)})",
+            f"Learned policy ({trained_with(results, ('table2',))})",
             out_dir / "fig5_boxplots.png",
         )
     )
