@@ -30,6 +30,7 @@ SHIPPED = {  # shipped name -> its task
     "line": "line",
     "circle": "circle",
     "triangulation-robust": "triangulation",  # trained under impairments, issue 39
+    "triangulation-scale": "triangulation",  # trained on team sizes 4-20, issue 38
 }  # a second network of a task ships under another name with the same task
 
 
