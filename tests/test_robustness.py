@@ -103,6 +103,7 @@ def test_the_committed_partial_protocols_are_parts_of_the_full_ones():
             "evaluate/robustness.toml",
         ),
         (build_scale_trials, "reports/scale/protocol-experts.toml", "evaluate/scale.toml"),
+        (build_scale_trials, "reports/scale/protocol-learned.toml", "evaluate/scale.toml"),
     ]
     for build, part, full in pairs:
         part_keys = {t.key for t in build(load_protocol(part))}
@@ -113,6 +114,14 @@ def test_the_committed_partial_protocols_are_parts_of_the_full_ones():
     experts = build_scale_trials(load_protocol("reports/scale/protocol-experts.toml"))
     assert {t.controller for t in experts} == {"expert"}
     assert len(experts) == 2 * (6 * 20 + 3 * 20 + 2 * 5)
+    learned = build_scale_trials(load_protocol("reports/scale/protocol-learned.toml"))
+    assert {t.controller for t in learned} == {"triangulation-scale"}
+    assert len(learned) == 6 * 20 + 3 * 20 + 2 * 5
+    # the full protocol animates the same trial (its first learned controller at N = 20, start 0)
+    full = build_scale_trials(load_protocol("evaluate/scale.toml"))
+    animated = [(t.key, t.num_robots, t.seed) for t in full if t.animate]
+    assert animated == [(t.key, t.num_robots, t.seed) for t in learned if t.animate]
+    assert animated[0][1:] == (20, 1000 + 100 * 20)
 
 
 def test_recovery_time_by_hand():
