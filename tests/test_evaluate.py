@@ -601,6 +601,9 @@ def test_committed_scale_protocol_builds():
 
     trials = build_scale_trials(load_protocol("evaluate/scale.toml"))
     per = {(t.num_robots, t.controller, t.expert) for t in trials}
-    assert len(per) == 11 * 3  # 11 sizes, 3 controllers
-    assert sum(t.num_robots == 50 for t in trials) == 5 * 3
-    assert [t.num_robots for t in trials if t.animate] == [20]
+    assert len(per) == 11 * 4  # 11 sizes; 2 networks (mixed sizes, trained on 5), 2 teachers
+    assert sum(t.num_robots == 50 for t in trials) == 5 * 4
+    assert {t.controller for t in trials} == {"triangulation-scale", "triangulation", "expert"}
+    assert [(t.num_robots, t.controller) for t in trials if t.animate] == [
+        (20, "triangulation-scale")
+    ]
