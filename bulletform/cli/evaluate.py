@@ -110,7 +110,12 @@ def build_parser() -> argparse.ArgumentParser:
         help='one-off run: env faults as JSON, e.g. \'{"packet_loss": 0.3, '
         '"message_latency_steps": 5}\' (fields: bulletform.impairments.Impairments)',
     )
-    ap.add_argument("--no-figures", action="store_true", help="skip PNG/GIF figures")
+    ap.add_argument(
+        "--no-figures",
+        action="store_true",
+        help="skip PNG/GIF figures; a protocol's animated trial then runs without recording, "
+        "so its episode.gif is neither written nor overwritten",
+    )
     ap.add_argument(
         "--report-only",
         action="store_true",
