@@ -4,11 +4,11 @@ Each robot multiplies the sum of its neighbours' features (eq. 5, [S X]_i) by mi
 d_i its number of Gabriel neighbours and D = 4 (``CAP_DEGREE``), the largest degree in a 5-robot
 team, so a robot with more neighbours than training ever showed hears a sum of the size it was
 trained on. Teams of up to 5 robots are unchanged. This script patches ``AggregationGNN.forward``
-(evaluation's workers fork, so they inherit it) and runs ``python -m bulletform.evaluate`` with
+(evaluation's workers fork, so they inherit it) and runs ``python -m bulletform evaluate`` with
 the given arguments:
 
     python experiments/degree-cap/capdeg_eval.py --policy triangulation --num-robots 9 --trials 10 \\
-        --duration 60 --seed 90000 --workers 2 --no-figures --out reports/degree-cap/n9
+        --duration 60 --seed 90000 --workers 2 --no-figures --out experiments/degree-cap/report/n9
 """
 
 import os
@@ -16,7 +16,7 @@ import sys
 
 import torch
 
-from bulletform import evaluate
+from bulletform.cli import evaluate
 from bulletform.policy import aggregation_gnn
 
 D = float(os.environ.get("CAP_DEGREE", "4"))

@@ -1,4 +1,4 @@
-"""The jam traces of reports/line-heading-240/README.md (2026-12-18).
+"""The jam traces of experiments/line-heading-240/report/README.md (2026-12-18).
 
     python experiments/line-heading-240/trace_jam.py POLICY SEED [HANDOVER_S]
 

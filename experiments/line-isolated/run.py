@@ -6,7 +6,7 @@ start (a 5 m disc, docs/design.md) does not. This script finds the first ``--cou
 ``--first-seed`` whose line start puts some mobile robot's 10 m x 10 m egocentric map square
 around no other robot (landmarks included; `occupancy.in_map`), and runs each controller on them (60 s).
 
-    python experiments/line-isolated/run.py --out reports/line-isolated line /tmp/old_line.pt expert
+    python experiments/line-isolated/run.py --out experiments/line-isolated/report/ line /tmp/old_line.pt expert
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from bulletform.constants import MIN_START_SEPARATION_M, START_RADIUS_M
-from bulletform.envs.base import sample_start
+from bulletform.envs.starts import sample_start
 from bulletform.evaluation.protocol import Trial, run_trials
 from bulletform.occupancy import blind_robots as occupancy_blind_robots
 from bulletform.tasks import Line
@@ -54,7 +54,7 @@ def main() -> None:
     ap.add_argument("--first-seed", type=int, default=60_000)
     ap.add_argument("--count", type=int, default=10)
     ap.add_argument("--scan", type=int, default=2_000, help="seeds to look through for the rate")
-    ap.add_argument("--out", type=Path, default=Path("reports/line-isolated"))
+    ap.add_argument("--out", type=Path, default=Path("experiments/line-isolated/report/"))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument(
         "--away", action="store_true", help="only starts whose blind robot faces away from the team"

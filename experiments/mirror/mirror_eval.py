@@ -4,17 +4,17 @@ Each robot acts with the mean of the network's action on its own map and, on its
 left-right (body-frame y -> -y, cell column j -> 99 - j), the network's action with the two
 wheels swapped, every robot's mirrored map going through the same graph (a reflected world).
 The tasks are symmetric under that reflection and so is the expert; the network is not (at the
-expert's formations it turns left, README "A mirror-symmetric policy"). This script patches ``Policy.act`` and runs ``python -m bulletform.evaluate`` with the given arguments:
+expert's formations it turns left, README "A mirror-symmetric policy"). This script patches ``Policy.act`` and runs ``python -m bulletform evaluate`` with the given arguments:
 
     python experiments/mirror/mirror_eval.py --policy triangulation --num-robots 9 --trials 10 \\
-        --duration 60 --seed 90000 --workers 2 --no-figures --out reports/mirror/n9
+        --duration 60 --seed 90000 --workers 2 --no-figures --out experiments/mirror/report/n9
 """
 
 import sys
 
 import numpy as np
 
-from bulletform import evaluate
+from bulletform.cli import evaluate
 from bulletform.kinematics import forward_deadband
 from bulletform.policy import checkpoint
 

@@ -18,7 +18,7 @@ import json
 import numpy as np
 
 from bulletform.constants import MIN_START_SEPARATION_M
-from bulletform.envs.base import sample_start, start_radius_for
+from bulletform.envs.starts import sample_start, start_radius_for
 from bulletform.experts import LatticeExpert, TriangulationExpert
 from bulletform.graph import gabriel_edges
 from bulletform.kinematics import unicycle_step
