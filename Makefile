@@ -1,12 +1,12 @@
 # bulletform: every target installs into .venv first if needed.
 PY      := .venv/bin/python
 THREADS ?= 2
-EXTRAS  ?= dev,pettingzoo
+EXTRAS  ?= dev,pettingzoo,ray
 comma   := ,
 # one stamp per set of extras, so `make install EXTRAS=...` installs what it is asked for
 STAMP   := .venv/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: install test test-fast lint train eval bench clean
+.PHONY: install test test-fast lint train train-default eval bench bench-quick clean
 
 install: $(STAMP)
 
@@ -23,18 +23,28 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m pytest -q -p no:cacheprovider -m "not slow" tests
 
+# ruff, and mypy on bulletform/ (pyproject.toml [tool.mypy]: its baseline)
 lint: $(STAMP)
 	$(PY) -m ruff check bulletform tests bench experiments
 	$(PY) -m ruff format --check bulletform tests bench experiments
+	$(PY) -m mypy bulletform
 
 train: $(STAMP)
-	$(PY) -m bulletform.train --config train/paper.toml --run-dir runs/paper-triangulation --resume-if-exists
+	$(PY) -m bulletform train --config train/paper.toml --run-dir runs/paper-triangulation --resume-if-exists
+
+# the default triangulation network's curriculum, five stages in one run (about 4.6 h on 2 cores)
+train-default: $(STAMP)
+	$(PY) -m bulletform train --config train/triangulation.toml --run-dir runs/triangulation --resume-if-exists
 
 eval: $(STAMP)
-	$(PY) -m bulletform.evaluate --config evaluate/default.toml --out reports/default
+	$(PY) -m bulletform evaluate --config evaluate/default.toml --out reports/default
 
 bench: $(STAMP)
-	$(PY) -m bulletform.bench --out bench/results.json
+	$(PY) -m bulletform bench --out bench/results.json
+
+# every bench section in about two minutes (CI runs it): proves the bench runs on this install
+bench-quick: $(STAMP)
+	$(PY) -m bulletform bench --quick
 
 clean:
 	rm -rf .venv build *.egg-info

@@ -98,6 +98,11 @@ class Impairments:
 
     def check(self, num_robots: int | None = None, duration_s: float | None = None) -> None:
         """Raise ``ValueError`` naming the first field whose value is impossible."""
+        self._check_values()
+        self._check_events(num_robots, duration_s)
+
+    def _check_values(self) -> None:
+        """The sensing, actuation and link fields' ranges."""
         sigma = self.lidar_noise_std_m
         if sigma is not None and not (
             isinstance(sigma, (int, float)) and not isinstance(sigma, bool) and sigma >= 0
@@ -139,6 +144,10 @@ class Impairments:
             )
         if any(not 0 <= r < 16 for r in self.dead_rings):
             raise ValueError(f"impairments.dead_rings must lie in 0..15, got {self.dead_rings}")
+
+    def _check_events(self, num_robots: int | None, duration_s: float | None) -> None:
+        """Stops, removals and joins: robots in range, times in the episode, each robot once,
+        at least two robots left."""
         named = []
         for name in ("stops", "removals", "joins"):
             for s in getattr(self, name):
@@ -230,7 +239,7 @@ class ImpairmentState:
             self._maps.extend([maps] * (self.imp.map_latency_steps + 1))
         else:
             self._maps.append(maps)
-        return self._maps[0]
+        return self._maps[0].copy()  # a new array each step, as Gymnasium expects
 
 
 def present(imp: Impairments, num_robots: int, time_s: float) -> np.ndarray:

@@ -22,8 +22,8 @@ def lattice_patch(n: int, spacing: float) -> np.ndarray:
     if n < 1:
         raise ValueError(f"a lattice patch needs n >= 1 sites, got {n}")
     shells = int(np.ceil(np.sqrt(n))) + 2  # enough rings of sites to hold n of them
-    a, b = np.meshgrid(np.arange(-shells, shells + 1), np.arange(-shells, shells + 1))
-    a, b = a.ravel(), b.ravel()
+    grid_a, grid_b = np.meshgrid(np.arange(-shells, shells + 1), np.arange(-shells, shells + 1))
+    a, b = grid_a.ravel(), grid_b.ravel()
     sites = np.stack([a + 0.5 * b, (np.sqrt(3) / 2) * b], axis=1)
     r2 = np.round(a * a + a * b + b * b)  # squared distance in units of spacing, an integer
     angle = np.mod(np.arctan2(sites[:, 1], sites[:, 0]), 2 * np.pi)

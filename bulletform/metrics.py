@@ -73,7 +73,9 @@ def group_formation_error(times, errors, window: float = WINDOW_S) -> float:
 
 def summarize(times, errors, tolerances=TOLERANCES, window: float = WINDOW_S) -> dict:
     """All metrics of one run: group error, and per tolerance success, T_converge, T_settle."""
-    out = {"group_error": group_formation_error(times, errors, window)}
+    out: dict[str, float | bool | None] = {
+        "group_error": group_formation_error(times, errors, window)
+    }
     for tol in tolerances:
         key = f"{round(tol * 100)}"
         tc = convergence_time(times, errors, tol, window)

@@ -25,7 +25,65 @@ across, while the bodies of two robots 2 m apart are more than 1.4 m apart"""
 CENTRE_OFFSET_M = 0.12
 """a body's centre lies this far beyond the centroid of its visible cells, along the line of
 sight: the LIDAR sees the near side only. Calibrated on clean scans of one P3-DX at 60 random
-poses 0.8-4.5 m away (mean 0.120 m, SD 0.025 m; ``experiments/modular-calibration/run.py``)"""
+poses 0.8-4.5 m away (mean 0.120 m, SD 0.025 m; ``experiments/modular-calibration/run.py``).
+The baseline's former fixed offset: ``ModularController(centre_offset_m=CENTRE_OFFSET_M)``,
+``--controller modular-fixed`` in evaluation protocols"""
+RANGE_OFFSETS = np.array(
+    [
+        (0.5, 0.071),
+        (0.6, 0.082),
+        (0.7, 0.119),
+        (0.8, 0.122),
+        (0.9, 0.118),
+        (1.0, 0.120),
+        (1.1, 0.120),
+        (1.2, 0.122),
+        (1.3, 0.115),
+        (1.4, 0.122),
+        (1.5, 0.122),
+        (1.6, 0.124),
+        (1.7, 0.115),
+        (1.8, 0.105),
+        (1.9, 0.075),
+        (2.0, 0.082),
+        (2.1, 0.123),
+        (2.2, 0.123),
+        (2.3, 0.138),
+        (2.4, 0.136),
+        (2.5, 0.140),
+        (2.6, 0.137),
+        (2.7, 0.139),
+        (2.8, 0.131),
+        (2.9, 0.133),
+        (3.0, 0.137),
+        (3.1, 0.132),
+        (3.2, 0.137),
+        (3.3, 0.138),
+        (3.4, 0.146),
+        (3.5, 0.132),
+        (3.6, 0.136),
+        (3.7, 0.130),
+        (3.8, 0.132),
+        (3.9, 0.139),
+        (4.0, 0.133),
+        (4.1, 0.136),
+        (4.2, 0.134),
+        (4.3, 0.138),
+        (4.4, 0.144),
+        (4.5, 0.123),
+    ]
+)
+"""(centroid range m, offset m): the default, range-dependent offset, calibrated by
+``experiments/modular-calibration/range_offset.py`` (2026-12-23; one P3-DX at 30 random poses
+per 0.1 m of range, 0.6-4.6 m, the env's default 0.03 m range noise; each bin's mean, SD of a
+pose 1.4-3.2 cm). Near 1.9-2.0 m, d* itself, a downward ring also lands on the robot's top and
+pulls the centroid away from the near face: the offset there is 0.075-0.082 m, not 0.12"""
+
+
+def range_offset(distance_m) -> np.ndarray:
+    """The centre offset (m) for bodies whose cell centroid lies ``distance_m`` away: linear
+    between :data:`RANGE_OFFSETS`' bins, their end values beyond them."""
+    return np.interp(distance_m, RANGE_OFFSETS[:, 0], RANGE_OFFSETS[:, 1])
 
 
 def cell_centres(cells_i: np.ndarray, cells_j: np.ndarray) -> np.ndarray:
@@ -40,11 +98,12 @@ def cell_centres(cells_i: np.ndarray, cells_j: np.ndarray) -> np.ndarray:
     )
 
 
-def detect_robots(occupancy: np.ndarray, centre_offset_m: float = CENTRE_OFFSET_M) -> np.ndarray:
+def detect_robots(occupancy: np.ndarray, centre_offset_m: float | None = None) -> np.ndarray:
     """Estimated body-frame centres ``(K, 2)`` m of the robots in one map ``(100, 100)``: cells
     within ``MERGE_RADIUS_M`` of each other form one body, whose centre is its cells' centroid
-    moved ``centre_offset_m`` further along the line of sight. Robots closer than about 0.4 m
-    merge into one; occluded ones are not seen."""
+    moved further along the line of sight by :func:`range_offset` of the centroid's range (or by
+    a fixed ``centre_offset_m``). Robots closer than about 0.4 m merge into one; occluded ones
+    are not seen."""
     m = np.asarray(occupancy) > 0
     if not m.any():
         return np.zeros((0, 2))
@@ -57,7 +116,8 @@ def detect_robots(occupancy: np.ndarray, centre_offset_m: float = CENTRE_OFFSET_
     np.add.at(centroid, lab, pts)
     centroid /= np.bincount(lab, minlength=count)[:, None]
     dist = np.linalg.norm(centroid, axis=1, keepdims=True)
-    return centroid + centre_offset_m * centroid / np.maximum(dist, 1e-9)
+    offset = range_offset(dist) if centre_offset_m is None else centre_offset_m
+    return centroid + offset * centroid / np.maximum(dist, 1e-9)
 
 
 def local_graph(detected: np.ndarray, d_star: float) -> tuple[np.ndarray, np.ndarray, float]:
@@ -80,8 +140,14 @@ class ModularController:
     graph and eq. (8) with its own heading as 0 (it acts in its body frame). The adaptive gain
     (1 → 0.5 once the error is below 5 %, latched) runs on each robot's local error."""
 
-    def __init__(self, d_star: float = D_STAR_M, max_wheel_speed: float = MAX_WHEEL_SPEED_MPS):
+    def __init__(
+        self,
+        d_star: float = D_STAR_M,
+        max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
+        centre_offset_m: float | None = None,
+    ):
         self.d_star = d_star
+        self.centre_offset_m = centre_offset_m  # None: the range-dependent offset
         self.max_wheel_speed = max_wheel_speed
         self.gains: list[GainSchedule] = []
         self.last_detections: list[np.ndarray] = []
@@ -96,7 +162,7 @@ class ModularController:
         out = np.zeros((len(maps), 2), np.float32)
         self.last_detections = []
         for i, m in enumerate(maps):
-            detected = detect_robots(m)
+            detected = detect_robots(m, self.centre_offset_m)
             self.last_detections.append(detected)
             pts, own, error = local_graph(detected, self.d_star)
             if len(own):

@@ -137,4 +137,4 @@ def landmarks_in_view(positions: np.ndarray, headings: np.ndarray, landmark_mask
     square of at least one mobile robot (:func:`in_map`)."""
     lm = np.asarray(landmark_mask, dtype=bool)
     pos = np.asarray(positions, dtype=float)
-    return in_map(pos[lm], pos[~lm], np.asarray(headings)[~lm]).any(axis=0)
+    return np.asarray(in_map(pos[lm], pos[~lm], np.asarray(headings)[~lm]).any(axis=0))

@@ -31,6 +31,12 @@ class Task:
     """Base: ``num_mobile`` mobile robots plus fixed ``landmarks (L, 2)``; landmarks come last."""
 
     name = "task"
+    team_size: int | None = None
+    """the fixed team (mobile robots and landmarks) of a task with landmarks; None = any N ≥ 2"""
+    teachers: tuple[str, ...] = ("paper",)
+    """the experts a run may imitate (``expert`` keyword of env and trainer)"""
+    modular_baseline: bool = False
+    """whether :mod:`bulletform.modular` (eq. (7) on detected neighbours) forms this task"""
 
     def __init__(self, num_mobile: int, d_star: float = D_STAR_M):
         self.num_mobile = num_mobile
@@ -75,6 +81,8 @@ class Triangulation(Task):
     :data:`SWITCH_ABOVE` mobile robots, the lattice expert above)."""
 
     name = "triangulation"
+    teachers = TRIANGULATION_EXPERTS
+    modular_baseline = True
 
     def __init__(self, num_mobile: int, d_star: float = D_STAR_M, expert: str = "paper"):
         if expert not in TRIANGULATION_EXPERTS:
@@ -102,6 +110,7 @@ class Line(Task):
     """
 
     name = "line"
+    team_size = 7
 
     def __init__(self, num_mobile: int = 5, d_star: float = D_STAR_M, length: float = 14.0):
         super().__init__(num_mobile, d_star)
@@ -129,6 +138,7 @@ class Circle(Task):
     """
 
     name = "circle"
+    team_size = 7
 
     def __init__(self, num_mobile: int = 6, d_star: float = D_STAR_M):
         super().__init__(num_mobile, d_star)
@@ -150,4 +160,21 @@ class Circle(Task):
         return CircleExpert(self.d_star, max_wheel_speed=max_wheel_speed)
 
 
-TASKS = {"triangulation": Triangulation, "line": Line, "circle": Circle}
+TASKS: dict[str, type[Task]] = {"triangulation": Triangulation, "line": Line, "circle": Circle}
+
+
+def task_class(name: str) -> type[Task]:
+    """The :class:`Task` subclass of a task name; ``ValueError`` listing the tasks otherwise."""
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; choose {', '.join(TASKS)}")
+    return TASKS[name]
+
+
+def team_size_of(name: str, num_robots: int | None) -> int | None:
+    """The team an env of task ``name`` has: its fixed team, or ``num_robots`` for a task of any
+    size (None: the env's default). ``ValueError`` if ``num_robots`` asks a fixed team for
+    another size."""
+    fixed = task_class(name).team_size
+    if fixed is not None and num_robots is not None and num_robots != fixed:
+        raise ValueError(f"the {name} task has a fixed team of {fixed} robots, not {num_robots}")
+    return num_robots if fixed is None else fixed

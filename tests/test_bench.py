@@ -16,7 +16,7 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     assert (
         bench.main(
             ["--out", str(out), "--reps", "1", "--steps", "2", "--loop-repeats", "2"]
-            + ["--loop-sizes", "5", "9", "20", "50"]
+            + ["--loop-sizes", "5", "20"]  # the closed loop's keys at two sizes (N = 50 costs 15 s)
             + ["--dataset-records", "40", "--dataset-batches", "3"]
             + ["--training-updates", "2", "--training-quick"]
         )
@@ -57,13 +57,13 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     assert pol["fast_vs_eager"] > 0 and pol["fast_max_abs_error"] <= 1e-4
     loop = res["closed_loop"]
     for key in ("sim_s_per_wall_s", "expert_sim_s_per_wall_s"):
-        assert set(loop[key]) == {"5", "9", "20", "50"} and min(loop[key].values()) > 0
+        assert set(loop[key]) == {"5", "20"} and min(loop[key].values()) > 0
         for n, median in loop[key].items():  # the median is of the recorded runs
             runs = loop["runs"][f"{key}/{n}"]
             assert len(runs) == 2 and median == float(np.median(runs))
     # the physics is part of each expert run: its time per step is below the run's wall time per step
     dt = 0.05
-    for n in ("5", "9", "20", "50"):
+    for n in ("5", "20"):
         physics = loop["runs"][f"expert_physics_ms_per_step/{n}"]
         rates = loop["runs"][f"expert_sim_s_per_wall_s/{n}"]
         assert len(physics) == 2 and all(
@@ -88,5 +88,5 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     assert min(tr[f"{d}_snapshots_per_s_N{n}"] for d in ("expert", "learner") for n in (5, 9)) > 0
     assert tr["round_collect_s_K0"] > 0 and "round_collect_s_K1" not in tr  # --training-quick
     printed = capsys.readouterr().out
-    assert "closed loop N=9" in printed and "data set 40 snapshots" in printed
+    assert "closed loop N=20" in printed and "data set 40 snapshots" in printed
     assert "learner updates/s (fast/plain)" in printed

@@ -1,4 +1,4 @@
-"""The ``bulletform`` command dispatches to the programs; the old module paths still run them."""
+"""The ``bulletform`` command dispatches to the programs; ``python -m bulletform`` is the same command."""
 
 from __future__ import annotations
 
@@ -23,9 +23,25 @@ def test_bulletform_command_lists_and_dispatches(capsys):
 
 
 @pytest.mark.slow
-def test_old_module_paths_still_run():
-    for module in ("bulletform.train", "bulletform.evaluate", "bulletform.compare"):
-        out = subprocess.run(
-            [sys.executable, "-m", module, "--help"], capture_output=True, text=True, check=True
-        ).stdout
-        assert out.startswith("usage: python -m " + module), module
+def test_python_dash_m_bulletform_runs_every_program(capsys):
+    """One interpreter per form (``python -m bulletform``, and the old module paths, which are
+    gone); every program's ``--help`` through the same dispatcher in process."""
+    from bulletform.cli import main as dispatch
+
+    out = subprocess.run(
+        [sys.executable, "-m", "bulletform", "train", "--help"],
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    assert out.startswith("usage: python -m bulletform train")
+    for name in COMMANDS:
+        with pytest.raises(SystemExit) as exc:
+            dispatch([name, "--help"])
+        assert exc.value.code == 0
+        assert capsys.readouterr().out.startswith(f"usage: python -m bulletform {name}"), name
+    code = "; ".join(
+        f"import importlib.util as u; assert u.find_spec('bulletform.{gone}') is None"
+        for gone in ("train", "evaluate", "compare", "bench")
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)

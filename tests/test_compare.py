@@ -1,11 +1,11 @@
-"""Paired comparison of evaluation folders (``python -m bulletform.compare``), on hand-made rows."""
+"""Paired comparison of evaluation folders (``python -m bulletform compare``), on hand-made rows."""
 
 import json
 import math
 
 import pytest
 
-from bulletform import compare as cli
+from bulletform.cli import compare as cli
 from bulletform.evaluation.compare import Source, compare, load_rows, sign_test, summarise
 
 
@@ -66,7 +66,7 @@ def test_rows_pair_by_start_latest_row_wins_and_cut_lines_are_skipped(tmp_path):
     )
     rows = load_rows(Source(a))
     assert sorted(k[2] for k in rows) == [1, 2, 3]
-    assert rows[("triangulation", 9, 2, 60.0, 0.0)]["group_error"] == 0.08
+    assert rows[("triangulation", 9, 2, 60.0, 0.0, "")]["group_error"] == 0.08
     text = compare([Source(a), Source(b)])
     assert "N = 9, 60 s: 2 starts" in text  # seeds 1 and 2 only
     # A: 5 and 8 % -> median 6.5; B: 6 and 7 % -> median 6.5, lower on seed 2, higher on seed 1
@@ -122,3 +122,25 @@ def test_cli_refusals_and_output_file(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert out.read_text() == printed
     assert "| seed |" not in printed and "lower on 0, higher on 1" in printed
+
+
+def test_impaired_rows_pair_apart_from_clean_ones(tmp_path):
+    noisy = '{"lidar_noise_std_m": 0.2}'
+    a = _folder(tmp_path, "a", [_row(1, 0.05), _row(1, 0.02, impairments=noisy)])
+    b = _folder(tmp_path, "b", [_row(1, 0.04), _row(1, 0.03, impairments=noisy)])
+    text = compare([Source(a), Source(b)])
+    assert "N = 9, 60 s: 1 starts" in text
+    assert f"impairments `{noisy}`: 1 starts" in text
+    assert "| 1 | 5.00 | 4.00 |" in text and "| 1 | 2.00 | 3.00 |" in text
+
+
+def test_a_label_that_held_two_networks_is_named(tmp_path):
+    a = _folder(
+        tmp_path,
+        "a",
+        [_row(1, 0.05, policy_sha256="aa" * 32), _row(1, 0.04, policy_sha256="bb" * 32)],
+    )
+    b = _folder(tmp_path, "b", [_row(1, 0.06, ctrl="x.pt")])
+    text = compare([Source(a), Source(b)])
+    assert "rows of weights aaaaaaaa... were replaced by later rows of bbbbbbbb..." in text
+    assert "| 1 | 4.00 | 6.00 |" in text

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import bulletform  # noqa: F401  (registers the envs)
-from bulletform.envs.base import EdgeList
+from bulletform.envs.observation import EdgeList
 from bulletform.graph import gabriel_edges
 
 

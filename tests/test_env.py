@@ -200,7 +200,7 @@ def test_reflected_world_gives_mirrored_maps_and_expert(env_id):
 
 
 def test_start_disc_keeps_the_density_of_20_robots_in_5_m():
-    from bulletform.envs.base import start_radius_for
+    from bulletform.envs.starts import start_radius_for
 
     assert start_radius_for(5) == 5.0 and start_radius_for(20) == 5.0
     assert start_radius_for(50) == pytest.approx(5.0 * np.sqrt(2.5))  # N / R² as at 20 in 5 m
@@ -217,7 +217,7 @@ def test_start_disc_keeps_the_density_of_20_robots_in_5_m():
 
 
 def test_start_that_cannot_be_placed_names_n_radius_and_spacing():
-    from bulletform.envs.base import sample_start
+    from bulletform.envs.starts import sample_start
 
     rng = np.random.default_rng(0)
     # beyond the packing bound ((2 R + s) / s)² = 268: refused before any draw
@@ -245,7 +245,7 @@ def test_start_sampler_draws_as_a_plain_rejection_loop():
     """The vectorised sampler takes the same draws as the plain loop (so starts up to N = 20,
     and every report's, are unchanged): one (r, angle) pair per candidate, kept if it is at
     least min_sep from every robot placed so far and from the fixed ones."""
-    from bulletform.envs.base import sample_start
+    from bulletform.envs.starts import sample_start
 
     def plain(rng, num, radius, min_sep, fixed):
         placed, out = [np.asarray(q, dtype=float) for q in fixed], []

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from bulletform.evaluate import main
+from bulletform.cli.evaluate import main
 from bulletform.evaluation.protocol import Trial, build_trials, run_trials
 from bulletform.evaluation.report import trained_with, write_figures, write_summary
 from bulletform.graph import gabriel_edges_bruteforce
@@ -103,7 +103,7 @@ def test_cli_bad_input(tmp_path, capsys):
     assert main(["--workers", "0"]) == 2
     assert main(["--trials", "-1"]) == 2
     assert main(["--policy", "nonexistent-policy", "--trials", "1"]) == 2
-    assert "triangulation, line, circle" in capsys.readouterr().err
+    assert "triangulation, triangulation-paper, line, circle" in capsys.readouterr().err
     torch.manual_seed(0)
     path = tmp_path / "line.pt"
     save_policy(path, FormationPolicy(), {"task": "line"})
@@ -603,7 +603,56 @@ def test_committed_scale_protocol_builds():
     per = {(t.num_robots, t.controller, t.expert) for t in trials}
     assert len(per) == 11 * 4  # 11 sizes; 2 networks (mixed sizes, trained on 5), 2 teachers
     assert sum(t.num_robots == 50 for t in trials) == 5 * 4
-    assert {t.controller for t in trials} == {"triangulation-scale", "triangulation", "expert"}
-    assert [(t.num_robots, t.controller) for t in trials if t.animate] == [
-        (20, "triangulation-scale")
+    assert {t.controller for t in trials} == {"triangulation", "triangulation-paper", "expert"}
+    assert [(t.num_robots, t.controller) for t in trials if t.animate] == [(20, "triangulation")]
+
+
+@pytest.mark.parametrize("n", [5, 9, 20])
+def test_the_hold_start_is_an_exact_triangulation(n):
+    """The lattice start: by brute force, every Gabriel edge (no third robot strictly inside the
+    circle on the edge as diameter) is d* = 2 m long, so E_g/d* = 0 at t = 0."""
+    from bulletform.evaluation.rollout import run_trial
+    from bulletform.lattice import lattice_patch
+
+    p = lattice_patch(n, 2.0)
+    assert np.allclose(p.mean(0), 0.0, atol=1e-9)
+    lengths = []
+    for i in range(n):
+        for j in range(i + 1, n):
+            mid, r = (p[i] + p[j]) / 2, np.linalg.norm(p[i] - p[j]) / 2
+            others = [k for k in range(n) if k not in (i, j)]
+            if all(np.linalg.norm(p[k] - mid) >= r - 1e-9 for k in others):
+                lengths.append(2 * r)
+    assert len(lengths) >= n - 1 and np.allclose(lengths, 2.0)
+    res = run_trial("triangulation", "expert", n, seed=7, duration_s=0.1, start="lattice")
+    np.testing.assert_allclose(res["start_positions"], p, atol=1.5e-3)  # mm rounding
+    import gymnasium as gym
+
+    env = gym.make("bulletform/Formation-v0", num_robots=n, observe=False)
+    _, info = env.reset(seed=7, options={"positions": p})
+    env.close()
+    assert info["formation_error"] < 1e-3  # the world places bodies to about 0.1 mm
+    with pytest.raises(ValueError, match="start"):
+        run_trial("line", "expert", None, seed=7, duration_s=0.1, start="lattice")
+
+
+def test_a_hold_block_builds_its_own_group_beside_the_same_sizes():
+    from bulletform.evaluation.scale import build_scale_trials
+
+    cfg = {
+        "controllers": ["expert"],
+        "blocks": [
+            {"sizes": [5], "trials": 2, "duration_s": 60.0},
+            {"sizes": [5, 9], "trials": 1, "duration_s": 30.0, "start": "lattice"},
+        ],
+    }
+    trials = build_scale_trials(cfg)
+    hold = [t for t in trials if t.group == "hold"]
+    assert [(t.num_robots, t.seed, t.start) for t in hold] == [
+        (5, 1500, "lattice"),
+        (9, 1900, "lattice"),
     ]
+    assert all(t.key.endswith("|start-lattice") for t in hold)
+    assert len({t.key for t in trials}) == len(trials)
+    with pytest.raises(ValueError, match="start must be 'lattice'"):
+        build_scale_trials({**cfg, "blocks": [{"sizes": [5], "trials": 1, "start": "grid"}]})

@@ -127,7 +127,7 @@ def test_dead_rings_remove_exactly_their_rays():
         LidarConfig(dead_rings=(16,))
 
 
-def _rollout(steps=12, seed=3, **kw):
+def _rollout(steps=12, seed=3, last_obs=False, **kw):
     env = gym.make("bulletform/Formation-v0", num_robots=4, **kw).unwrapped
     try:
         obs, info = env.reset(seed=seed)
@@ -135,6 +135,8 @@ def _rollout(steps=12, seed=3, **kw):
         for _ in range(steps):
             obs, _, _, _, info = env.step(np.tile([0.4, 0.6], (4, 1)))
             out.append((obs["occupancy"].copy(), info["positions"].copy()))
+        if last_obs:
+            return out, info, obs, env.observation_space
         return out, info
     finally:
         env.close()
@@ -237,8 +239,8 @@ def test_gilbert_elliott_keeps_the_mean_loss_and_makes_bursts_of_the_stated_leng
 
 
 def _toy_policy(aggregation, fast):
-    from bulletform.policy.checkpoint import Policy
     from bulletform.policy.model import FormationPolicy, PolicyConfig
+    from bulletform.policy.runtime import Policy
 
     torch.manual_seed(0)
     model = FormationPolicy(PolicyConfig(aggregation=aggregation))
@@ -267,6 +269,9 @@ def test_fresh_messages_on_every_link_act_as_the_plain_gnn(aggregation, fast, rn
         np.testing.assert_allclose(
             policy.act(obs, message_age=age), policy.act(obs), rtol=1e-5, atol=1e-5
         )
+        np.testing.assert_array_equal(  # the ages as the env hands them out: in the observation
+            policy.act({**obs, "message_age": age}), policy.act(obs, message_age=age)
+        )
 
 
 @pytest.mark.parametrize("aggregation", ["add", "mean"])
@@ -294,14 +299,18 @@ def test_batched_and_decentralised_agree_under_the_same_lost_and_late_messages(a
 @pytest.mark.slow
 def test_env_reports_message_ages_and_links_leave_the_world_alone():
     clean, _ = _rollout(steps=10)
-    lossy, info = _rollout(steps=10, impairments={"packet_loss": 0.5, "message_latency_steps": 1})
+    lossy, info, obs, space = _rollout(
+        steps=10, last_obs=True, impairments={"packet_loss": 0.5, "message_latency_steps": 1}
+    )
     assert all(
         np.array_equal(x[0], y[0]) and np.array_equal(x[1], y[1])
         for x, y in zip(clean, lossy, strict=True)
     )
-    age = info["message_age"]
+    age = obs["message_age"]  # in the observation, where a policy reads it
     assert age.shape == (4, 4) and age.min() >= -1 and np.diag(age).max() == -1
-    assert "message_age" not in _rollout(steps=1)[1]
+    assert space["message_age"].contains(age) and "message_age" not in info
+    _, _, obs, space = _rollout(steps=1, last_obs=True)
+    assert "message_age" not in obs and "message_age" not in space.spaces
 
 
 def test_evaluate_names_a_bad_impairment_before_running(capsys):

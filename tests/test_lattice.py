@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from bulletform.envs.base import sample_start, start_radius_for
+from bulletform.envs.starts import sample_start, start_radius_for
 from bulletform.experts import LatticeExpert, TriangulationExpert, distance_gradient_law
 from bulletform.graph import gabriel_edges, gabriel_edges_bruteforce
 from bulletform.kinematics import unicycle_step

@@ -186,7 +186,7 @@ def test_link_boxes_cast_fewer_rays_and_return_the_same_points(rng):
         points = {}
         for name, boxes in (("full", None), ("one box", one), ("links", links)):
             lidar = Lidar(LidarConfig(noise_std_m=0.0, culling=name != "full"))
-            pts, owner = lidar.scan(
+            pts, owner = lidar.returns(
                 world.client, pos, head, np.random.default_rng(0), world.ground, boxes
             )
             order = np.lexsort((*pts.T, owner))
@@ -371,7 +371,7 @@ def test_height_filter_trim_casts_fewer_rays_and_keeps_the_full_scan(noise, drop
             points = {}
             for culling in (False, True):
                 lidar = Lidar(LidarConfig(noise_std_m=noise, dropout=dropout, culling=culling))
-                pts, owner = lidar.scan(
+                pts, owner = lidar.returns(
                     world.client, p, h, np.random.default_rng(5), world.ground, world.body_boxes()
                 )
                 order = np.lexsort((*pts.T, owner))
@@ -628,3 +628,31 @@ def test_bodies_with_different_centres_of_mass_are_refused(tmp_path, monkeypatch
             world.body_boxes()
     finally:
         world.close()
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05])
+def test_scan_of_a_world_gives_body_frame_returns_whose_maps_are_the_fast_paths(noise):
+    """The public face: ``scan(world)`` is the returns (each robot's, in its body frame, on the
+    other robots' bodies), ``Scan.maps()`` their maps, equal to ``maps(world)``'s skipping path."""
+    rng = np.random.default_rng(4)
+    grid = np.array([[x, y] for x in (-2.0, 0.0, 2.0) for y in (-1.0, 1.0)])
+    pos = grid + rng.uniform(-0.3, 0.3, (6, 2))  # robots 1.4 m apart at least
+    head = rng.uniform(-np.pi, np.pi, 6)
+    world = World()
+    try:
+        world.build(pos, head, np.zeros(6, bool))
+        lidar = Lidar(LidarConfig(noise_std_m=noise))
+        scan = lidar.scan(world, np.random.default_rng(1))
+        maps = lidar.maps(world, np.random.default_rng(1))
+        p, h = world.poses()
+    finally:
+        world.close()
+    assert scan.num_robots == 6 and len(scan.points) == len(scan.owner) > 0
+    assert np.array_equal(scan.maps(), maps) and maps.sum() > 0
+    # each return, taken to the world frame by hand, lies near some other robot's axis
+    c, s = np.cos(h[scan.owner]), np.sin(h[scan.owner])
+    x, y = scan.points[:, 0], scan.points[:, 1]
+    world_xy = p[scan.owner] + np.column_stack([c * x - s * y, s * x + c * y])
+    dist = np.linalg.norm(world_xy[:, None] - p[None], axis=2)
+    dist[np.arange(len(dist)), scan.owner] = np.inf  # never itself
+    assert dist.min(axis=1).max() < 0.45 + 4 * noise

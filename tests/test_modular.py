@@ -6,9 +6,11 @@ import pytest
 from bulletform.graph import gabriel_edges
 from bulletform.modular import (
     CENTRE_OFFSET_M,
+    RANGE_OFFSETS,
     ModularController,
     detect_robots,
     local_graph,
+    range_offset,
 )
 
 
@@ -23,7 +25,7 @@ def test_detections_by_hand():
     assert detect_robots(np.zeros((100, 100))).shape == (0, 2)
     # two pieces 2 cells apart (one body) ahead at x = 2.0-2.2 m, and one cell to the left at y = 3 m
     m = _map((70, 50), (72, 50), (50, 80))
-    est = detect_robots(m)
+    est = detect_robots(m, centre_offset_m=CENTRE_OFFSET_M)
     assert len(est) == 2
     ahead = est[np.argmax(est[:, 0])]
     c = np.array([2.15, 0.05])  # the centroid of the cells' centres; moved along the sight line
@@ -31,6 +33,13 @@ def test_detections_by_hand():
     left = est[np.argmax(est[:, 1])]
     r = np.hypot(0.05, 3.05)
     np.testing.assert_allclose(left, np.array([0.05, 3.05]) * (1 + CENTRE_OFFSET_M / r))
+    # the default offset depends on the centroid's range (2.151 m: between the 2.1 and 2.2 m bins)
+    by_range = detect_robots(m)
+    table = dict((round(r, 1), o) for r, o in RANGE_OFFSETS.tolist())
+    d = np.linalg.norm(c)
+    want = table[2.1] + (d - 2.1) / 0.1 * (table[2.2] - table[2.1])
+    np.testing.assert_allclose(by_range[np.argmax(by_range[:, 0])], c * (1 + want / d), atol=1e-9)
+    assert range_offset(0.1) == RANGE_OFFSETS[0, 1] and range_offset(9.0) == RANGE_OFFSETS[-1, 1]
     assert len(detect_robots(_map((70, 50), (73, 51)))) == 1  # 0.32 m apart: one body
     assert len(detect_robots(_map((70, 50), (73, 52)))) == 2  # 0.36 m apart: two
     assert len(detect_robots(_map((70, 50), (74, 50)))) == 2  # 0.4 m apart: two bodies
@@ -79,10 +88,37 @@ def test_estimates_on_a_clean_lattice_are_within_12_cm():
     assert len(errors) == 24 and max(errors) < 0.12, np.round(errors, 3)
 
 
+def test_the_range_offset_removes_most_of_the_radial_bias_at_d_star():
+    """One P3-DX 2.0 m away (d*, where a ring lands on its top plate) at 12 random bearings and
+    headings, default LIDAR noise: the estimate minus the true centre along the line of sight,
+    on average, is several cm with the fixed 0.12 m offset and about a cm with the table."""
+    from bulletform.envs.formation import FormationEnv
+
+    rng = np.random.default_rng(11)
+    env = FormationEnv(num_robots=2)
+    fixed, table = [], []
+    try:
+        for k in range(12):
+            a = rng.uniform(-np.pi, np.pi)
+            pos = np.array([[0.0, 0.0], [2.0 * np.cos(a), 2.0 * np.sin(a)]])
+            head = np.array([0.0, rng.uniform(0, 2 * np.pi)])
+            obs, info = env.reset(seed=k, options={"positions": pos, "headings": head})
+            truth = pos[1]  # the observer sits at the origin facing +x: its body frame
+            u = truth / 2.0
+            for out, offset in ((fixed, CENTRE_OFFSET_M), (table, None)):
+                est = detect_robots(np.asarray(obs["occupancy"][0]), offset)
+                e = est[np.linalg.norm(est - truth, axis=1).argmin()] - truth
+                out.append(e @ u)
+    finally:
+        env.close()
+    assert np.mean(fixed) > 0.03, np.round(fixed, 3)
+    assert abs(np.mean(table)) < 0.015, np.round(table, 3)
+
+
 @pytest.mark.slow
 def test_the_modular_baseline_forms_the_triangulation_from_fixed_seeds():
     from bulletform.evaluation.rollout import run_trial
 
-    for seed in (1500, 1501):
-        res = run_trial("triangulation", ModularController(), 5, seed, 40.0)
-        assert res["final_error"] < 0.05, (seed, res["final_error"])
+    for seed in (1500, 1501):  # with the range-dependent offset both end near 0.35 % by 25 s
+        res = run_trial("triangulation", ModularController(), 5, seed, 25.0)
+        assert res["final_error"] < 0.02, (seed, res["final_error"])

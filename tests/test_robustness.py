@@ -85,37 +85,37 @@ def test_the_committed_protocol_loads_and_builds():
     assert {t.num_robots for t in trials} == {5, 9} and len({t.seed for t in trials}) == 20
     assert {t.controller for t in trials} == {
         "triangulation",
-        "triangulation-robust",
+        "triangulation-paper",
         "modular",
         "expert",
     }
 
 
 def test_the_committed_partial_protocols_are_parts_of_the_full_ones():
-    """reports/*/protocol-*.toml ran first into the folder the full protocol resumes into: each of
+    """evaluate/<protocol>-<part>.toml ran first into the folder the full protocol resumes into: each of
     their trials must be a trial of the full protocol (same key), so --resume keeps it."""
     from bulletform.evaluation.scale import build_scale_trials
 
     pairs = [
         (
             build_robustness_trials,
-            "reports/robustness/protocol-n5.toml",
+            "evaluate/robustness-n5.toml",
             "evaluate/robustness.toml",
         ),
-        (build_scale_trials, "reports/scale/protocol-experts.toml", "evaluate/scale.toml"),
-        (build_scale_trials, "reports/scale/protocol-learned.toml", "evaluate/scale.toml"),
+        (build_scale_trials, "evaluate/scale-experts.toml", "evaluate/scale.toml"),
+        (build_scale_trials, "evaluate/scale-learned.toml", "evaluate/scale.toml"),
     ]
     for build, part, full in pairs:
         part_keys = {t.key for t in build(load_protocol(part))}
         full_trials = build(load_protocol(full))
         assert part_keys and part_keys < {t.key for t in full_trials}, part
-    n5 = build_robustness_trials(load_protocol("reports/robustness/protocol-n5.toml"))
+    n5 = build_robustness_trials(load_protocol("evaluate/robustness-n5.toml"))
     assert {t.num_robots for t in n5} == {5}
-    experts = build_scale_trials(load_protocol("reports/scale/protocol-experts.toml"))
+    experts = build_scale_trials(load_protocol("evaluate/scale-experts.toml"))
     assert {t.controller for t in experts} == {"expert"}
     assert len(experts) == 2 * (6 * 20 + 3 * 20 + 2 * 5)
-    learned = build_scale_trials(load_protocol("reports/scale/protocol-learned.toml"))
-    assert {t.controller for t in learned} == {"triangulation-scale"}
+    learned = build_scale_trials(load_protocol("evaluate/scale-learned.toml"))
+    assert {t.controller for t in learned} == {"triangulation"}
     assert len(learned) == 6 * 20 + 3 * 20 + 2 * 5
     # the full protocol animates the same trial (its first learned controller at N = 20, start 0)
     full = build_scale_trials(load_protocol("evaluate/scale.toml"))

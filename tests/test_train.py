@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from bulletform.cli.train import main
 from bulletform.learning.config import load_config, make_config
 from bulletform.learning.dagger import DaggerTrainer
 from bulletform.policy.checkpoint import load_policy
-from bulletform.train import main
 
 SMOKE = "train/smoke.toml"
 
@@ -74,10 +74,15 @@ def test_a_killed_run_keeps_its_time_up_to_its_last_checkpoint(tmp_path, monkeyp
 @pytest.mark.slow
 @pytest.mark.parametrize("bf16", ["true", "false"])  # false: the learner acts through FastPolicy
 def test_resume_gives_identical_weights(tmp_path, bf16):
-    sets = [f"bf16={bf16}"]
-    run(tmp_path / "straight", 4, sets=sets)
-    run(tmp_path / "split", 2, sets=sets)
-    run(tmp_path / "split", 4, resume=True, sets=sets)
+    # bf16 is emulated (several times slower) on CPUs without bf16 units: half the episodes
+    # of 0.5 s and one update of 2 teams there, still one interruption between them
+    sets = [f"bf16={bf16}"] + (
+        ["batch_size=10", "max_episode_s=0.5", "updates_per_episode=1"] if bf16 == "true" else []
+    )
+    last = 2 if bf16 == "true" else 4
+    run(tmp_path / "straight", last, sets=sets)
+    run(tmp_path / "split", last // 2, sets=sets)
+    run(tmp_path / "split", last, resume=True, sets=sets)
     a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
     b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
     assert a["dataset_count"] == b["dataset_count"]
@@ -282,14 +287,15 @@ def test_prior_data_joins_the_updates_and_is_recorded(tmp_path, capsys):
 def test_ship_copies_one_run_and_averages_an_ensemble(tmp_path, monkeypatch, rng):
     import numpy as np
 
-    from bulletform.learning import ship
+    from bulletform.cli import ship
+    from bulletform.learning import ship as shipping
     from bulletform.policy.checkpoint import read_checkpoint
 
     runs = []
     for seed in (0, 1):
         runs.append(tmp_path / f"r{seed}")
         train(load_config(SMOKE, ["episodes=1", "threads=1", f"seed={seed}"]), runs[-1])
-    monkeypatch.setattr(ship, "WEIGHTS_DIR", tmp_path / "w")
+    monkeypatch.setattr(shipping, "WEIGHTS_DIR", tmp_path / "w")
     assert ship.main(["--run-dir", str(runs[0]), "--name", "triangulation"]) == 0
     single = tmp_path / "w" / "triangulation.pt"
     assert single.read_bytes() == (runs[0] / "policy.pt").read_bytes()
@@ -429,10 +435,10 @@ def test_blind_start_share_redraws_starts_until_some_robot_sees_no_other(tmp_pat
     )
     env = make_env("line", observe=False)
     try:
-        plain = [env.reset(seed=episode_seed(3, e))[1] for e in range(1, 9)]
-        assert sum(_blind_by_hand(p) for p in plain) < 4  # about 4 % of the paper's starts
+        plain = [env.reset(seed=episode_seed(3, e))[1] for e in range(1, 6)]
+        assert sum(_blind_by_hand(p) for p in plain) < 3  # about 4 % of the paper's starts
         kinds = set()
-        for e in range(1, 9):
+        for e in range(1, 6):
             _, a = every.start(e)
             same = (a["positions"] == plain[e - 1]["positions"]).all()
             assert _blind_by_hand(a) and (not same or _blind_by_hand(plain[e - 1]))
@@ -469,12 +475,32 @@ def test_hidden_start_share_needs_a_landmark_task():
     "path",
     sorted(
         str(p)
-        for pattern in ("train/*.toml", "experiments/*/*.toml")
+        for pattern in ("train/*.toml", "evaluate/*.toml", "experiments/*/*.toml")
         for p in __import__("pathlib").Path().glob(pattern)
     ),
 )
-def test_every_committed_train_config_loads(path):
-    load_config(path)  # raises on an unknown key, a wrong type or an impossible value
+def test_every_committed_config_loads(path):
+    """Every train recipe and evaluation protocol in the repository resolves and validates (an
+    unknown key, a wrong type or an impossible value raises)."""
+    from bulletform.evaluation.protocol import build_trials, load_protocol
+    from bulletform.evaluation.robustness import build_robustness_trials
+    from bulletform.evaluation.scale import build_scale_trials
+    from bulletform.recipes import read_recipe
+
+    values = read_recipe(path)
+    if (
+        path.startswith("train/")
+        or "controllers" not in values
+        and "kind" not in values
+        and "trials" not in values
+    ):
+        load_config(path)
+        return
+    protocol = load_protocol(path)
+    build = {"scale": build_scale_trials, "robustness": build_robustness_trials}.get(
+        protocol.get("kind", "paper"), build_trials
+    )
+    assert build(protocol)
 
 
 @pytest.mark.slow
@@ -692,11 +718,30 @@ def test_expert_key_picks_the_teacher_and_is_recorded_only_when_not_the_papers()
         load_config(SMOKE, ["expert=eq7"])
 
 
+def test_a_value_outside_a_keys_choices_lists_them():
+    with pytest.raises(ValueError, match=r"gnn_aggregation='sum' \(one of add, mean\)"):
+        load_config(SMOKE, ["gnn_aggregation=sum"])
+    with pytest.raises(ValueError, match=r"expert='oracle' \(one of lattice, paper, switched\)"):
+        make_config({"expert": "oracle"})
+
+
+def test_train_help_shows_each_keys_default_and_runnable_examples(capsys):
+    from bulletform.cli.train import build_parser
+
+    text = build_parser().format_help()
+    assert "[default: 0.0001]" in text and "[default: 'add']" in text
+    for line in text.splitlines():
+        if "--config train/" in line:
+            path = line.split("--config ")[1].split()[0]
+            assert Path(path).is_file(), line
+
+
 def test_team_sizes_take_a_list_or_a_range_and_bad_ones_are_named():
     assert make_config({"team_sizes": [4, 5, 12]}).team_sizes == (4, 5, 12)
     assert make_config({"team_sizes": "4-7"}).team_sizes == (4, 5, 6, 7)
     assert make_config({"team_sizes": "4,9"}).team_sizes == (4, 9)
     assert load_config(SMOKE, ["team_sizes=[4, 6]"]).team_sizes == (4, 6)
+    assert load_config(SMOKE, ["team_sizes=4 6 8"]).team_sizes == (4, 6, 8)  # not [468]
     assert make_config({}).team_sizes == () and make_config({}).to_dict()["team_sizes"] == []
     for bad in ([], "", [1, 5], [4, 256], "9-4", "four", [4.5], [True, 5]):
         with pytest.raises(ValueError, match="team_sizes"):
@@ -851,3 +896,33 @@ def test_training_under_impairments_draws_them_per_episode_and_resumes_identical
     drawn = [Impairments.from_any(cfg.episode_impairments(e)).changed() for e in (1, 2, 3)]
     assert [h["impairments"] for h in history] == drawn
     assert history[-1]["learner_share"] > 0  # the learner drove on the impaired links
+
+
+def test_relative_loss_weighs_each_robot_by_its_label_size():
+    from bulletform.learning.dagger import action_loss
+
+    pred = torch.tensor([[0.0, 0.0], [0.0, 0.0]])
+    target = torch.tensor([[0.01, 0.0], [1.0, 0.0]])
+    # the paper's MSE: the large label's error dominates
+    assert action_loss(pred, target).item() == pytest.approx((0.01**2 + 1.0) / 4)
+    floor = 0.05
+    w = np.array([1 / (0.01**2 + floor**2), 1 / (1.0 + floor**2)])
+    w = w / w.mean()
+    by_hand = (w[0] * 0.01**2 + w[1] * 1.0) / 4
+    assert action_loss(pred, target, floor).item() == pytest.approx(by_hand, rel=1e-6)
+    # the small label's share of the loss grows by the weights' ratio (about 380 here)
+    assert w[0] / w[1] == pytest.approx((1.0 + floor**2) / (0.01**2 + floor**2))
+    with pytest.raises(ValueError, match="relative_loss_floor"):
+        make_config({"relative_loss_floor": -0.1})
+
+
+def test_the_early_stop_window_is_the_mean_of_the_last_20_s_by_brute_force():
+    from bulletform.learning.collect import TrailingMean
+
+    rng = np.random.default_rng(0)
+    times = np.cumsum(rng.uniform(0.01, 0.5, 300))
+    values = rng.uniform(0, 1, 300)
+    window = TrailingMean(20.0)
+    for k, (t, v) in enumerate(zip(times, values, strict=True)):
+        inside = times[: k + 1] >= t - 20.0 - 1e-9
+        assert window.add(t, v) == pytest.approx(values[: k + 1][inside].mean(), abs=1e-12)

@@ -1,7 +1,7 @@
 """The command-line programs, one module each, and the ``bulletform`` command that runs them.
 
 ``bulletform train|evaluate|compare|bench|ship [ARGS]`` is ``python -m bulletform.cli.<name>
-[ARGS]`` (``python -m bulletform.train`` and the other old module paths still work). Each
+[ARGS]`` (``python -m bulletform train`` and the other old module paths still work). Each
 program's ``--help`` explains it.
 """
 

@@ -1,4 +1,4 @@
-"""``python -m bulletform.bench``: performance figures measured side by side in one run (not tests).
+"""``python -m bulletform bench``: performance figures measured side by side in one run (not tests).
 
 Writes ``bench/results.json`` and prints a table: LIDAR maps/s vs the bare full-scan
 ``rayTestBatch`` cost, Gabriel-graph time vs N (with brute force where feasible), policy
@@ -51,13 +51,63 @@ def _time_calls(obj, name: str) -> list[float]:
     return spent
 
 
+def _interleaved_medians(runs: dict, reps: int) -> dict[str, float]:
+    """Median seconds of each callable in ``runs`` after one warm-up call each, over ``reps``
+    interleaved rounds, so that all see the same machine load."""
+    times: dict[str, list[float]] = {k: [] for k in runs}
+    for fn in runs.values():
+        fn()
+    for _ in range(reps):
+        for name, fn in runs.items():
+            t = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t)
+    return {k: float(np.median(v)) for k, v in times.items()}
+
+
+def _culled_rays(env, pos, head, rng) -> dict:
+    """The LIDAR's culling stages in a scene: the link-box segments (``seg``), one box per robot
+    (``one_box``), the height-trimmed rays cast without skipping (``cast``, noise on), and the
+    endpoints ``a``, ``b`` of exactly the rays whose return is kept."""
+    lidar, client = env.lidar, env.world.client
+    boxes = env.world.body_boxes()
+    *seg, entry, links = lidar.segments_with_entry(pos, head, boxes)
+    one_box = lidar.segments(pos, head, replace(boxes, part_lo=None, part_hi=None))
+    noise = rng.standard_normal((len(pos), lidar.rays_per_scan)) * lidar.config.noise_std_m
+    owner, cast, s0, s1 = lidar.trim_to_kept(*seg, entry, links, noise[seg[0], seg[1]])
+    a, b = lidar.endpoints(pos, head, owner, cast, s0, s1)
+    ids, frac = lidar._cast(client, a, b)
+    z = a[:, 2] + frac * (b[:, 2] - a[:, 2]) + lidar._dir_body[cast, 2] * noise[owner, cast]
+    returns = (ids >= 0) & (ids != env.world.ground) & (z >= lidar.config.ground_filter_m)
+    return {"seg": seg, "one_box": one_box, "cast": cast, "a": a[returns], "b": b[returns]}
+
+
+def _bare_full_scan(lidar, pos, head, client):
+    """A callable casting the full scan's rays of every robot (culling off, ``rayTestBatch``
+    only, nothing made of the returns), and how many rays that is."""
+    import pybullet as p
+
+    from bulletform.sim.lidar import MAX_RAYS_PER_BATCH
+
+    full = lidar.__class__(lidar.config.__class__(culling=False))
+    a, b = full.endpoints(pos, head, *full.segments(pos, head))
+
+    def bare():
+        for k in range(0, len(a), MAX_RAYS_PER_BATCH):
+            p.rayTestBatch(
+                a[k : k + MAX_RAYS_PER_BATCH],
+                b[k : k + MAX_RAYS_PER_BATCH],
+                numThreads=full.config.num_threads,
+                physicsClientId=client,
+            )
+
+    return bare, int(len(a))
+
+
 def bench_lidar(reps: int) -> dict:
     """LIDAR maps/s in a converged 9-robot scene against the bare full-scan ``rayTestBatch``;
     ``make bench`` runs ``3 * --reps`` interleaved repetitions (they are short, the machine noisy)."""
-    import pybullet as p
-
     from bulletform.envs import FormationEnv
-    from bulletform.sim.lidar import MAX_RAYS_PER_BATCH
 
     env = FormationEnv(num_robots=9, expert="paper")
     try:
@@ -67,31 +117,8 @@ def bench_lidar(reps: int) -> dict:
         pos, head = env.world.poses()
         lidar, client = env.lidar, env.world.client
         rng = np.random.default_rng(0)
-        boxes = env.world.body_boxes()
-        *seg, entry, links = lidar.segments_with_entry(pos, head, boxes)
-        one_box = lidar.segments(pos, head, replace(boxes, part_lo=None, part_hi=None))
-        # what culling without skipping casts: the link-box segments, height-trimmed (noise on)
-        noise = rng.standard_normal((9, lidar.rays_per_scan)) * lidar.config.noise_std_m
-        owner, cast, s0, s1 = lidar.trim_to_kept(*seg, entry, links, noise[seg[0], seg[1]])
-        # a reference: casting exactly the rays whose return is kept (the floor without skipping)
-        a_, b_ = lidar.endpoints(pos, head, owner, cast, s0, s1)
-        ids, frac = lidar._cast(client, a_, b_)
-        z = a_[:, 2] + frac * (b_[:, 2] - a_[:, 2]) + lidar._dir_body[cast, 2] * noise[owner, cast]
-        returns = (ids >= 0) & (ids != env.world.ground) & (z >= lidar.config.ground_filter_m)
-        a_, b_ = a_[returns], b_[returns]
-        # bare full scan: the same 9 x 14400 rays, rayTestBatch only
-        full = lidar.__class__(lidar.config.__class__(culling=False))
-        a, b = full.endpoints(pos, head, *full.segments(pos, head))
-
-        def bare():
-            for k in range(0, len(a), MAX_RAYS_PER_BATCH):
-                p.rayTestBatch(
-                    a[k : k + MAX_RAYS_PER_BATCH],
-                    b[k : k + MAX_RAYS_PER_BATCH],
-                    numThreads=full.config.num_threads,
-                    physicsClientId=client,
-                )
-
+        rays = _culled_rays(env, pos, head, rng)
+        bare, full_rays = _bare_full_scan(lidar, pos, head, client)
         no_skip = lidar.__class__(replace(lidar.config, skip_redundant=False))
         lidar = lidar.__class__(replace(lidar.config, skip_redundant=True))  # the default
 
@@ -100,43 +127,35 @@ def bench_lidar(reps: int) -> dict:
                 client, pos, head, rng, env.world.ground, env.world.body_boxes()
             )
 
-        runs = {
-            "skip": maps_with(lidar),
-            "no_skip": maps_with(no_skip),
-            "hits_only": lambda: lidar._cast(client, a_, b_),
-            "bare": bare,
-        }
-        times: dict[str, list[float]] = {k: [] for k in runs}
-        for fn in runs.values():
-            fn()  # warm-up
-        for _ in range(reps):  # interleaved, so that all see the same machine load
-            for name, fn in runs.items():
-                t = time.perf_counter()
-                fn()
-                times[name].append(time.perf_counter() - t)
+        t = _interleaved_medians(
+            {
+                "skip": maps_with(lidar),
+                "no_skip": maps_with(no_skip),
+                "hits_only": lambda: lidar._cast(client, rays["a"], rays["b"]),
+                "bare": bare,
+            },
+            reps,
+        )
         marked = int(maps_with(lidar)().sum())  # one more skipping build, for its counts
         counts = dict(lidar.last_counts)
-        pipeline, pipeline_no_skip, hits_only, bare_t = (
-            float(np.median(times[k])) for k in ("skip", "no_skip", "hits_only", "bare")
-        )
         return {
             "scene": "N = 9 converged triangulation, default VLP-16 (16 x 900 rays)",
-            "maps_per_s": 9 / pipeline,
-            "full_scan_maps_per_s": 9 / bare_t,
-            "speedup_vs_full_scan": bare_t / pipeline,
-            "speedup_without_redundant_skip": bare_t / pipeline_no_skip,
+            "maps_per_s": 9 / t["skip"],
+            "full_scan_maps_per_s": 9 / t["bare"],
+            "speedup_vs_full_scan": t["bare"] / t["skip"],
+            "speedup_without_redundant_skip": t["bare"] / t["no_skip"],
             "rays_cast_per_step": counts["pass1"] + counts["pass2"],
             "rays_cast_pass1": counts["pass1"],
             "rays_cast_pass2": counts["pass2"],
             "map_cells_marked": marked,
-            "rays_cast_without_redundant_skip": int(len(cast)),
-            "rays_cast_before_height_trim": int(len(seg[1])),
-            "rays_cast_one_box_per_robot": int(len(one_box[1])),
-            "rays_returning_a_robot": int(returns.sum()),
-            "returning_rays_only_ms": 1e3 * hits_only,
-            "speedup_casting_returning_rays_only": bare_t / hits_only,
-            "rays_full_scan": int(len(a)),
-            "full_scan_rays_per_s": len(a) / bare_t,
+            "rays_cast_without_redundant_skip": int(len(rays["cast"])),
+            "rays_cast_before_height_trim": int(len(rays["seg"][1])),
+            "rays_cast_one_box_per_robot": int(len(rays["one_box"][1])),
+            "rays_returning_a_robot": int(len(rays["a"])),
+            "returning_rays_only_ms": 1e3 * t["hits_only"],
+            "speedup_casting_returning_rays_only": t["bare"] / t["hits_only"],
+            "rays_full_scan": full_rays,
+            "full_scan_rays_per_s": full_rays / t["bare"],
         }
     finally:
         env.close()
@@ -249,8 +268,9 @@ def bench_closed_loop(steps: int, repeats: int, sizes=(5, 9, 20, 50)) -> dict:
     """Simulated seconds per wall second over ``steps`` control steps from the same start, the
     median of ``repeats`` runs per N (``sizes``) and controller (each in a fresh environment)."""
     from bulletform.envs import FormationEnv
-    from bulletform.policy.checkpoint import Policy, load_policy
+    from bulletform.policy.checkpoint import load_policy
     from bulletform.policy.model import FormationPolicy
+    from bulletform.policy.runtime import Policy
 
     try:
         policy = load_policy("triangulation", fast=True)
@@ -299,7 +319,8 @@ def bench_dataset(records: int, batches: int) -> dict:
     (``bulletform.cli.dataset_memory``) so nothing else this benchmark loaded counts."""
     cmd = [sys.executable, "-m", "bulletform.cli.dataset_memory"]
     cmd += ["--records", str(records), "--batches", str(batches)]
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    # its notes (a skipped Ray row) go to stderr, which is passed through
+    out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -308,7 +329,8 @@ def bench_training(updates: int = 50, quick: bool = False) -> dict:
     round with 0-2 Ray workers, in a fresh process (``bulletform.cli.bench_training``)."""
     cmd = [sys.executable, "-m", "bulletform.cli.bench_training", "--updates", str(updates)]
     cmd += ["--quick"] if quick else []
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    # its notes (a skipped Ray row) go to stderr, which is passed through
+    out = subprocess.run(cmd, check=True, stdout=subprocess.PIPE, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -321,9 +343,20 @@ def _span(closed_loop: dict, key: str, n: str) -> str:
     return f"{min(runs):.2f}–{max(runs):.2f}"
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m bulletform.bench", description=__doc__)
-    ap.add_argument("--out", default="bench/results.json")
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m bulletform bench", description=__doc__)
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="results file (default bench/results.json; with --quick runs/bench-quick.json)",
+    )
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="a smoke run of every section in about two minutes (1 repetition, 20 closed-loop "
+        "steps at N = 5, a small data set, the training section's --quick): checks that the "
+        "bench runs on this install; its numbers are not the report's",
+    )
     ap.add_argument("--reps", type=int, default=7, help="repetitions per timing (median reported)")
     ap.add_argument("--steps", type=int, default=200, help="closed-loop steps per N")
     ap.add_argument(
@@ -364,7 +397,18 @@ def main(argv=None) -> int:
         help="run only these sections and replace them in an existing --out file, each marked "
         "with the machine it ran on (measured_on); the other sections are kept as they are",
     )
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
     args = ap.parse_args(argv)
+    if args.quick:
+        args.reps, args.steps, args.loop_repeats, args.loop_sizes = 1, 20, 1, [5]
+        args.dataset_records, args.dataset_batches = 4_000, 20
+        args.training_updates, args.training_quick = 2, True
+    if args.out is None:
+        args.out = "runs/bench-quick.json" if args.quick else "bench/results.json"
     import pybullet
     import torch
 
@@ -451,8 +495,19 @@ def _training_rows(T: dict) -> list[tuple[str, str, str]]:
 
 
 def _rows(res: dict) -> list[tuple[str, str, str]]:
-    L, G, P, C = res["lidar"], res["gabriel"], res["policy"], res["closed_loop"]
-    D = res["dataset"]
+    """The summary table: (quantity, value, detail) rows of every section."""
+    return [
+        *_lidar_rows(res["lidar"]),
+        *_env_step_rows(res["env_step"]),
+        *_gabriel_rows(res["gabriel"]),
+        *_policy_rows(res["policy"]),
+        *_closed_loop_rows(res["closed_loop"]),
+        *_dataset_rows(res["dataset"]),
+    ]
+
+
+def _lidar_rows(L: dict) -> list[tuple[str, str, str]]:
+    """The LIDAR section: maps per second and what each culling stage saves."""
     return [
         (
             "LIDAR maps/s (N=9)",
@@ -474,14 +529,24 @@ def _rows(res: dict) -> list[tuple[str, str, str]]:
             f"{L['speedup_casting_returning_rays_only']:.1f}x",
             f"the {L['rays_returning_a_robot']} rays whose robot return is kept",
         ),
-        *[
-            (
-                f"env.step N={n} (LIDAR on)",
-                f"{r['median_step_ms']:.1f} ms",
-                f"{100 * r['ray_cast_share']:.0f} % in rayTestBatch",
-            )
-            for n, r in res["env_step"].items()
-        ],
+    ]
+
+
+def _env_step_rows(steps: dict) -> list[tuple[str, str, str]]:
+    """Milliseconds per env step per team size."""
+    return [
+        (
+            f"env.step N={n} (LIDAR on)",
+            f"{r['median_step_ms']:.1f} ms",
+            f"{100 * r['ray_cast_share']:.0f} % in rayTestBatch",
+        )
+        for n, r in steps.items()
+    ]
+
+
+def _gabriel_rows(G: dict) -> list[tuple[str, str, str]]:
+    """Gabriel graph times per team size and method."""
+    return [
         ("Gabriel graph N=1000", f"{G['n1000_ms']:.1f} ms", ""),
         *[
             (
@@ -494,6 +559,12 @@ def _rows(res: dict) -> list[tuple[str, str, str]]:
             )
             for n, r in G["ms_vs_n"].items()
         ],
+    ]
+
+
+def _policy_rows(P: dict) -> list[tuple[str, str, str]]:
+    """Policy milliseconds per robot step: eager, fast, bf16."""
+    return [
         *[
             (
                 f"policy ms/robot-step N={n}",
@@ -508,6 +579,12 @@ def _rows(res: dict) -> list[tuple[str, str, str]]:
             f"{P['fast_vs_eager']:.2f}x",
             f"max |Δa| {P['fast_max_abs_error']:.1e}; bf16 {P['bf16_vs_eager']:.2f}x, |Δa| {P['bf16_max_abs_error']:.1e}",
         ),
+    ]
+
+
+def _closed_loop_rows(C: dict) -> list[tuple[str, str, str]]:
+    """Closed-loop sim seconds per wall second, learned and expert."""
+    return [
         *[
             (
                 f"closed loop N={n} sim s / wall s",
@@ -526,6 +603,12 @@ def _rows(res: dict) -> list[tuple[str, str, str]]:
             )
             for n in C["expert_physics_ms_per_step"]
         ],
+    ]
+
+
+def _dataset_rows(D: dict) -> list[tuple[str, str, str]]:
+    """Data-set memory by stage."""
+    return [
         *[
             (
                 f"data set {r['records']:,} snapshots",

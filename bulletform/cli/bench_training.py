@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import copy
+import importlib.util
 import json
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -28,9 +30,12 @@ from bulletform.policy.sparse_blocks import SparseTrainingForward
 SMOKE = Path(__file__).resolve().parents[2] / "train" / "smoke.toml"
 
 
-def training_maps(episodes: int = 4, every: int = 10) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Team snapshots of the training task (N = 5, expert-driven, 40 s episodes, one every
-    ``every`` steps): maps ``(T, 5, 100, 100)`` uint8, GSOs, expert actions."""
+def training_maps(
+    episodes: int = 4, every: int = 10, steps: int = 800
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Team snapshots of the training task (N = 5, expert-driven episodes of ``steps`` control
+    steps, 40 s by default, one every ``every`` steps): maps ``(T, 5, 100, 100)`` uint8, GSOs,
+    expert actions."""
     from bulletform.envs.factory import make_env
 
     maps, gso, act = [], [], []  # episodes = 1: a quick run (tests)
@@ -38,7 +43,7 @@ def training_maps(episodes: int = 4, every: int = 10) -> tuple[np.ndarray, np.nd
     try:
         for seed in range(episodes):
             obs, info = env.reset(seed=seed)
-            for k in range(800):
+            for k in range(steps):
                 if k % every == 0:
                     maps.append(obs["occupancy"].copy())
                     gso.append(obs["gso"].copy())
@@ -61,11 +66,26 @@ def _batches(maps, gso, act, count: int, teams: int = 4, seed: int = 0) -> list[
     return out
 
 
-def bench_learner(updates: int = 50, threads: int = 2, episodes: int = 4) -> dict:
+def _first_batch_grad_gap(plain, fast, fast_model, batch) -> float:
+    """The largest relative gap between the plain and the sparse forward's gradients on one
+    batch before any step (the sharp comparison), per parameter relative to its largest entry."""
+    grads = {}
+    x, ei, t = batch
+    for name, forward, model in (("plain", plain, plain), ("fast", fast, fast_model)):
+        model.zero_grad(set_to_none=True)
+        F.mse_loss(forward(x, ei), t).backward()
+        grads[name] = {k: p.grad.clone() for k, p in model.named_parameters()}
+    return max(
+        ((grads["fast"][k] - g).abs().max() / g.abs().max()).item()
+        for k, g in grads["plain"].items()
+    )
+
+
+def bench_learner(updates: int = 50, threads: int = 2, episodes: int = 4, steps: int = 800) -> dict:
     """Plain and sparse learner steps (RMSprop, lr 1e-4, the shipped recipe's mean GNN) on the
     same ``updates`` mini-batches, interleaved step by step so both see the same machine load."""
     torch.set_num_threads(threads)
-    maps, gso, act = training_maps(episodes)
+    maps, gso, act = training_maps(episodes, steps=steps)
     batches = _batches(maps, gso, act, updates)
     torch.manual_seed(0)
     plain = FormationPolicy(PolicyConfig(aggregation="mean")).train()
@@ -78,17 +98,7 @@ def bench_learner(updates: int = 50, threads: int = 2, episodes: int = 4) -> dic
         F.mse_loss(forward(x, ei), t).backward()
         opt.step()
 
-    # the first batch's gradients, before any step: the sharp comparison
-    grads = {}
-    for name, forward, model in (("plain", plain, plain), ("fast", fast, fast_model)):
-        model.zero_grad(set_to_none=True)
-        x, ei, t = batches[0]
-        F.mse_loss(forward(x, ei), t).backward()
-        grads[name] = {k: p.grad.clone() for k, p in model.named_parameters()}
-    grad_rel = max(
-        ((grads["fast"][k] - g).abs().max() / g.abs().max()).item()
-        for k, g in grads["plain"].items()
-    )
+    grad_rel = _first_batch_grad_gap(plain, fast, fast_model, batches[0])
     times = {"plain": [], "fast": []}
     for x, ei, t in batches:
         for name, forward, opt in (("plain", plain, opts[0]), ("fast", fast, opts[1])):
@@ -166,6 +176,14 @@ def bench_round(workers: tuple[int, ...] = (0, 1, 2), seconds: float = 10.0) -> 
     from bulletform.learning.dagger import DaggerTrainer
 
     out = {}
+    if any(workers) and importlib.util.find_spec("ray") is None:
+        print(
+            "[training/round: Ray is not installed, so the rows with Ray workers are skipped "
+            "(make install EXTRAS=dev,pettingzoo,ray, or pip install 'bulletform[ray]')]",
+            file=sys.stderr,
+            flush=True,
+        )
+        workers = tuple(k for k in workers if k == 0)
     for k in workers:
         cfg = load_config(
             SMOKE,
@@ -204,13 +222,20 @@ def main(argv=None) -> dict:
     ap.add_argument(
         "--quick",
         action="store_true",
-        help="a smoke run (tests): one episode of maps, 1 s episodes, no Ray rounds",
+        help="a smoke run (tests): one 10 s episode of maps, 1 s episodes, no Ray rounds",
     )
     args = ap.parse_args(argv)
     res = {}
     q = args.quick
     for name, fn in (
-        ("learner", lambda: bench_learner(args.updates, episodes=1 if q else 4)),
+        (
+            "learner",
+            lambda: (
+                bench_learner(args.updates, episodes=1, steps=200)
+                if q
+                else bench_learner(args.updates)
+            ),
+        ),
         ("collection", lambda: bench_collection(1.0 if q else 20.0)),
         ("round", lambda: bench_round((0,) if q else (0, 1, 2), 1.0 if q else 10.0)),
     ):

@@ -1,13 +1,13 @@
-"""``python -m bulletform.compare A B [C ...]``: set evaluation folders side by side on the starts they share.
+"""``python -m bulletform compare A B [C ...]``: set evaluation folders side by side on the starts they share.
 
-Each argument is an ``--out`` folder of ``python -m bulletform.evaluate`` (its ``trials.jsonl``),
+Each argument is an ``--out`` folder of ``python -m bulletform evaluate`` (its ``trials.jsonl``),
 or ``DIR@CONTROLLER`` to take one controller's rows from a folder holding several (e.g.
 ``reports/extended@expert``). Rows pair up by task, team size, seed, duration and hand-over, so
 two policies run with the same ``--seed`` and ``--trials`` compare start by start::
 
-    python -m bulletform.evaluate --policy triangulation --num-robots 9 --trials 20 --seed 93000 --out /tmp/a
-    python -m bulletform.evaluate --policy runs/x/policy.pt --num-robots 9 --trials 20 --seed 93000 --out /tmp/b
-    python -m bulletform.compare /tmp/a /tmp/b
+    python -m bulletform evaluate --policy triangulation --num-robots 9 --trials 20 --seed 93000 --out /tmp/a
+    python -m bulletform evaluate --policy runs/x/policy.pt --num-robots 9 --trials 20 --seed 93000 --out /tmp/b
+    python -m bulletform compare /tmp/a /tmp/b
 
 It prints, per group of starts, each start's Ē_g/d* (%), then median, mean ± SD, success@10 %
 and the worst start of each source, and for every source after the first how many starts it
@@ -25,7 +25,7 @@ from bulletform.evaluation.compare import Source, compare
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="python -m bulletform.compare",
+        prog="python -m bulletform compare",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

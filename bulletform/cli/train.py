@@ -1,10 +1,13 @@
-"""``python -m bulletform.train``: DAgger training (paper Algorithm 1) from a TOML config.
+"""``python -m bulletform train``: DAgger training (paper Algorithm 1) from a TOML config.
 
 Examples::
 
-    python -m bulletform.train --config train/paper.toml --run-dir runs/paper
-    python -m bulletform.train --config train/quick.toml --run-dir runs/quick --set episodes=20
-    python -m bulletform.train --config train/quick.toml --run-dir runs/quick --resume
+    python -m bulletform train --config train/paper.toml --run-dir runs/paper
+    python -m bulletform train --config train/smoke.toml --run-dir runs/smoke --set episodes=2
+    python -m bulletform train --config train/smoke.toml --run-dir runs/smoke --set episodes=4 --resume
+
+A recipe may build on another (``extends = "other.toml"``) and hold a curriculum
+(``[[stages]]`` tables with ``start`` and the keys they change): docs/training.md.
 """
 
 from __future__ import annotations
@@ -20,9 +23,12 @@ from bulletform.learning.config import TrainConfig, load_config
 
 def build_parser() -> argparse.ArgumentParser:
     docs = TrainConfig.field_docs()
-    keys = "\n".join(f"  {k:24s} {v}" for k, v in docs.items())
+    defaults = TrainConfig().to_dict()
+    keys = "\n".join(
+        f"  {k:24s} {v} [default: {defaults[k]!r}]" for k, v in docs.items() if k in defaults
+    )
     ap = argparse.ArgumentParser(
-        prog="python -m bulletform.train",
+        prog="python -m bulletform train",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
         epilog=f"config keys (TOML or --set):\n{keys}",

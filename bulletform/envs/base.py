@@ -1,163 +1,29 @@
-"""Base environment: pybullet world, LIDAR observation, Gabriel-graph GSO, expert labels, info.
+"""Base environment: it coordinates the pybullet world, the LIDAR, the episode's layers
+(:mod:`~bulletform.envs.layers`: team, motors, the maps' path, message links) and the task
+(:class:`~bulletform.tasks.Task`: target edges, landmarks, expert) into Gymnasium's API.
 
-Subclasses pick the :class:`~bulletform.tasks.Task` (target edges, landmarks, expert).
+Subclasses pick the task.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 
 from bulletform.constants import (
     DT_S,
     FOOTPRINT_RADIUS_M,
     MAX_WHEEL_SPEED_MPS,
     MIN_START_SEPARATION_M,
-    START_DENSITY_ROBOTS,
-    START_RADIUS_M,
 )
-from bulletform.graph import gabriel_edges
-from bulletform.impairments import (
-    Channel,
-    Impairments,
-    ImpairmentState,
-    join_position,
-    present,
-    spurious_maps,
-    stopped,
-)
-from bulletform.occupancy import MAP_FRAMES, MAP_SIZE, add_compass, to_world_frame
+from bulletform.envs.layers import Layers, episode_layers, observation_space, sensor_config
+from bulletform.envs.observation import EdgeList, OccupancyMaps
+from bulletform.envs.starts import sample_start, start_radius_for
+from bulletform.impairments import Impairments
+from bulletform.occupancy import MAP_FRAMES, MAP_SIZE
 from bulletform.sim.lidar import Lidar, LidarConfig
 from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, World
 from bulletform.tasks import Task
-
-
-def start_radius_for(num_robots: int, radius: float = START_RADIUS_M) -> float:
-    """Radius (m) of the random-start disc: ``radius`` (the paper's 5 m) up to
-    ``START_DENSITY_ROBOTS`` (20) robots, above that ``radius * sqrt(N / 20)``, which keeps the
-    density of 20 robots in 5 m."""
-    return radius * float(np.sqrt(max(num_robots, START_DENSITY_ROBOTS) / START_DENSITY_ROBOTS))
-
-
-def max_packable(radius: float, min_sep: float) -> int:
-    """An upper bound on how many points at least ``min_sep`` m apart fit in a disc of ``radius`` m:
-    their disjoint discs of radius ``min_sep / 2`` lie in the disc of radius ``radius + min_sep / 2``."""
-    return int(((2 * radius + min_sep) / min_sep) ** 2)
-
-
-def sample_start(
-    rng: np.random.Generator,
-    num: int,
-    radius: float,
-    min_sep: float,
-    fixed: np.ndarray | None = None,
-    max_tries: int = 100_000,
-) -> np.ndarray:
-    """``num`` positions uniform in a disc of ``radius`` m, pairwise (and from ``fixed``) at least ``min_sep`` m apart.
-
-    Rejection sampling, one candidate ``(r, angle)`` draw at a time; a team beyond the packing
-    bound (:func:`max_packable`), or one not placed within ``max_tries`` candidates, raises
-    ``ValueError`` naming N, the radius and the spacing.
-    """
-    fixed = np.zeros((0, 2)) if fixed is None else np.asarray(fixed, dtype=float).reshape(-1, 2)
-    total = num + len(fixed)
-
-    def cannot(why: str) -> ValueError:
-        return ValueError(
-            f"cannot place N = {total} robots ({num} random) {min_sep} m apart in a disc of "
-            f"radius {radius} m: {why}; increase start_radius"
-        )
-
-    if total > max_packable(radius, min_sep):
-        raise cannot(f"at most {max_packable(radius, min_sep)} fit")
-    placed = np.empty((total, 2))
-    placed[: len(fixed)] = fixed
-    count = len(fixed)
-    min_sep2 = min_sep * min_sep
-    tries = 0
-    while count < total:
-        tries += 1
-        if tries > max_tries:
-            raise cannot(f"no placement found in {max_tries} tries")
-        r = radius * np.sqrt(rng.random())
-        a = 2 * np.pi * rng.random()
-        q = np.array([r * np.cos(a), r * np.sin(a)])
-        d2 = np.sum((placed[:count] - q) ** 2, axis=1)
-        if count == 0 or d2.min() >= min_sep2:
-            placed[count] = q
-            count += 1
-    return placed[len(fixed) :].copy()
-
-
-class EdgeList:
-    """``info["edges"]``: the Gabriel edges ``(E, 2)`` int (each once, ``i < j``) as an object
-    that reads like that array (indexing, ``len``, iteration, ``np.asarray``, ``.shape``,
-    ``.astype`` ...; ``==`` compares the whole list) but is not an ``np.ndarray``: Gymnasium's vector envs stack every ndarray
-    entry of ``info`` into one array, which fails when E differs between envs, and keep any other
-    object as it is (an object array of these). ``.array`` is the plain array."""
-
-    __slots__ = ("array",)
-
-    def __init__(self, edges: np.ndarray):
-        self.array = np.asarray(edges)
-
-    def __array__(self, dtype=None, copy=None):
-        a = self.array if dtype is None else self.array.astype(dtype)
-        return a.copy() if copy else a
-
-    def __getitem__(self, key):
-        return self.array[key]
-
-    def __len__(self) -> int:
-        return len(self.array)
-
-    def __iter__(self):
-        return iter(self.array)
-
-    def __eq__(self, other) -> bool:  # one bool (the same edges), as Gymnasium's checker expects
-        return bool(np.array_equal(self.array, np.asarray(other)))
-
-    __hash__ = None
-
-    def __getattr__(self, name):  # shape, dtype, astype, tolist, T, copy ...
-        if name == "array":
-            raise AttributeError(name)
-        return getattr(self.array, name)
-
-    def __getstate__(self):
-        return self.array
-
-    def __setstate__(self, state):
-        self.array = state
-
-    def __repr__(self) -> str:
-        return f"EdgeList({self.array.tolist()})"
-
-
-class OccupancyMaps(np.ndarray):
-    """``obs["occupancy"]``: the ``uint8 (N, 100, 100)`` maps, carrying ``settings``: the env
-    keywords that shaped them (``task``, ``map_frame``, ``landmark_body``), so that a policy
-    trained on other maps refuses them (:meth:`~bulletform.policy.checkpoint.Policy.act`)
-    instead of acting on them silently. Slices and views keep ``settings``; copies made by
-    ``np.array`` or ``np.asarray(..., dtype)`` and stacks (a vector env's batch) are plain
-    arrays without them."""
-
-    def __new__(cls, maps: np.ndarray, settings: dict):
-        obj = np.asarray(maps).view(cls)
-        obj.settings = settings
-        return obj
-
-    def __array_finalize__(self, obj):
-        self.settings = getattr(obj, "settings", None)
-
-    def __reduce__(self):  # pickled (an async vector env's pipe) as the plain array
-        return np.asarray(self).__reduce__()
-
-
-PARK_M = np.array([1.0e4, 1.0e4])  # where a robot out of the team waits, far beyond any LIDAR
 
 
 class FormationEnvBase(gym.Env):
@@ -200,11 +66,9 @@ class FormationEnvBase(gym.Env):
         self.render_mode = render_mode
         self.render_size = render_size  # pixels of the square rgb_array image
         self._lidar_config = LidarConfig.from_any(lidar)  # before impairments change it
-        self.lidar = None
+        self.lidar: Lidar = None  # type: ignore[assignment]  # _set_impairments makes it
         self._default_impairments = self._set_impairments(impairments, task.num_robots)
-        self._present = np.ones(task.num_robots, bool)  # robots in the team now
-        self._faults: ImpairmentState | None = None  # this episode's, when impairments are on
-        self._channel: Channel | None = None  # this episode's message links, when impaired
+        self._layers: Layers | None = None  # this episode's (reset builds them)
         self.landmark_mask = task.landmark_mask
         self.expert = task.make_expert(max_wheel_speed)
         self.landmark_body = landmark_body  # "robot" (paper) or "beacon" (LIDAR-distinct drum)
@@ -212,13 +76,8 @@ class FormationEnvBase(gym.Env):
         # (egocentric, with a mark on the map's border towards world +x)
         self.map_frame = map_frame
         self.world = World(dt, physics_hz, landmark_body, solver_iterations)
-        self.observation_space = spaces.Dict(
-            {
-                "occupancy": spaces.Box(0, 1, (n, MAP_SIZE, MAP_SIZE), np.uint8),
-                "gso": spaces.Box(0.0, 1.0, (n, n), np.float32),
-            }
-        )
-        self.action_space = spaces.Box(-1.0, 1.0, (n, 2), np.float32)
+        self.observation_space = observation_space(n, self._default_impairments)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (n, 2), np.float32)
         self._zero_maps = np.zeros((n, MAP_SIZE, MAP_SIZE), dtype=np.uint8)
         # what shaped the maps, carried by every observation (OccupancyMaps)
         self._map_settings = {
@@ -269,20 +128,12 @@ class FormationEnvBase(gym.Env):
         return a
 
     def _set_impairments(self, impairments, num_robots: int) -> Impairments:
-        """Check ``impairments``, make them the current ones and give the LIDAR their σ, dropout
-        and dead rings (a new :class:`Lidar` only when its configuration changes)."""
+        """Check ``impairments``, make them the current ones and give the LIDAR their sensing
+        faults (a new :class:`Lidar` only when its configuration changes)."""
         imp = Impairments.from_any(impairments, num_robots)
-        if (imp.removals or imp.joins) and self.task.name != "triangulation":
+        if (imp.removals or imp.joins) and self.task.team_size is not None:
             raise ValueError("impairments.removals/joins: the triangulation task only")
-        config = self._lidar_config
-        if imp.lidar_noise_std_m is not None:
-            config = replace(config, noise_std_m=imp.lidar_noise_std_m)
-        if imp.ray_dropout is not None:
-            config = replace(config, dropout=imp.ray_dropout)
-        if imp.dead_rings:
-            if config.dead_rings:
-                raise ValueError("dead_rings given both in lidar and in impairments")
-            config = replace(config, dead_rings=imp.dead_rings)
+        config = sensor_config(self._lidar_config, imp)
         if self.lidar is None or self.lidar.config != config:
             self.lidar = Lidar(config)
         self.impairments = imp
@@ -313,42 +164,25 @@ class FormationEnvBase(gym.Env):
         self.world.build(pos, head, self.landmark_mask)
         self.expert.reset()
         self._steps = 0
-        self._faults = self._channel = None
-        if self.impairments.active:  # streams of their own: the env's other draws stay as without
-            faults, links = self.np_random.bit_generator.seed_seq.spawn(2)
-            imp, n = self.impairments, self.num_robots
-            self._faults = ImpairmentState(imp, np.random.default_rng(faults), n)
-            self._channel = (
-                Channel(imp, np.random.default_rng(links), n) if imp.communication else None
-            )
-        self._present = present(self.impairments, self.num_robots, 0.0)
-        for k in np.flatnonzero(~self._present):  # joins later: parked far away until then
-            self.world.place(int(k), *PARK_M + np.array([3.0 * k, 0.0]), 0.0)
+        self._layers = episode_layers(
+            self.impairments,
+            self.np_random.bit_generator.seed_seq,
+            self.num_robots,
+            self.d_star,
+            self.lidar,
+            self.map_frame,
+        )
+        self._layers.team.start(self.world)
+        self.observation_space = observation_space(self.num_robots, self.impairments)
         return self._observe()
-
-    def _robot_events(self) -> None:
-        """Removals and joins due by now (``impairments``): out of the world, or into the team."""
-        now = present(self.impairments, self.num_robots, self._steps * self.dt)
-        for k in np.flatnonzero(self._present & ~now):
-            self.world.place(int(k), *PARK_M + np.array([3.0 * k, 0.0]), 0.0)
-        for k in np.flatnonzero(~self._present & now):
-            pos, _ = self.world.poses()
-            xy, heading = join_position(pos, self._present, self.d_star, self._faults.rng)
-            self.world.place(int(k), float(xy[0]), float(xy[1]), heading)
-            self._present[k] = True
-        self._present = now
 
     def step(self, action):
         if self._state is None:
             raise RuntimeError("call reset() before step()")
         a = self._check_action(action)
-        if self._faults is not None and (self.impairments.removals or self.impairments.joins):
-            self._robot_events()
-        wheels = a * self.max_wheel_speed
-        if self._faults is not None:
-            wheels = self._faults.wheels(wheels, self._steps * self.dt)
-            wheels[~self._present] = 0.0
-        self.world.set_wheel_speeds(wheels)
+        now = self._steps * self.dt
+        self._layers.team.update(self.world, now)
+        self.world.set_wheel_speeds(self._layers.wheels(a * self.max_wheel_speed, now))
         if self.observe:  # started by the last observation unless the generator moved since
             self.lidar.prefetch_draws(self.np_random, self.num_robots)
         self.world.step()
@@ -358,75 +192,36 @@ class FormationEnvBase(gym.Env):
 
     def _observe(self):
         pos, head = self.world.poses()
-        if self._present.all():
-            edges = gabriel_edges(pos)
-            error = self.task.formation_error(pos, gabriel=edges)
-            expert = self.expert(pos, head, self.landmark_mask, error, gabriel=edges)
-        else:  # robots removed or yet to join: the team is the robots present
-            idx = np.flatnonzero(self._present)
-            local = gabriel_edges(pos[idx])
-            edges = idx[local]
-            error = self.task.formation_error(pos[idx], gabriel=local)
-            expert = np.zeros((self.num_robots, 2), np.float32)
-            expert[idx] = self.expert(
-                pos[idx], head[idx], self.landmark_mask[idx], error, gabriel=local
-            )
+        layers = self._layers
+        edges, error, expert = layers.team.labels(
+            self.task, self.expert, pos, head, self.landmark_mask
+        )
         gso = np.zeros((self.num_robots, self.num_robots), dtype=np.float32)
         gso[edges[:, 0], edges[:, 1]] = 1.0
         gso[edges[:, 1], edges[:, 0]] = 1.0
         if self.observe:
-            maps = self.lidar.occupancy_maps(
-                self.world.client,
-                pos,
-                head,
-                self.np_random,
-                self.world.ground,
-                self.world.body_boxes(),
-            )
+            maps = self.lidar.maps(self.world, self.np_random, (pos, head))
             # the next scan's random draws overlap the policy and the physics (same numbers)
             self.lidar.prefetch_draws(self.np_random, self.num_robots)
-            if self._faults is not None and self.impairments.spurious_rate > 0:
-                maps = self._with_spurious_returns(maps)
-            if self.map_frame == "world":
-                maps = to_world_frame(maps, head)
-            elif self.map_frame == "compass":
-                maps = add_compass(maps, head)
-            if self._faults is not None and self.impairments.map_latency_steps:
-                maps = self._faults.delayed(maps)  # turned by the heading it was taken at
+            maps = layers.maps(maps, head)
         else:
             maps = self._zero_maps.copy()
         self._state = (pos, head, edges)
+        time_s = self._steps * self.dt
         info = {
             "positions": pos,
             "headings": head,
             "expert_action": expert,
             "formation_error": error,
-            "time": self._steps * self.dt,
+            "time": time_s,
             "landmark_mask": self.landmark_mask.copy(),
             "edges": EdgeList(edges),  # (E, 2), see EdgeList
             "num_edges": len(edges),
+            **layers.team.info(time_s),
         }
-        if self.impairments.stops:
-            info["stopped"] = stopped(self.impairments, self.num_robots, info["time"])
-        if self.impairments.removals or self.impairments.joins:
-            info["present"] = self._present.copy()
-        if self._channel is not None:
-            info["message_age"] = self._channel.step(self._steps, edges)
-        return {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}, info
-
-    def _with_spurious_returns(self, maps: np.ndarray) -> np.ndarray:
-        """``maps`` with the cells of this scan's false returns (``impairments.spurious_rate``)."""
-        lid = self.lidar
-        return maps | spurious_maps(
-            self._faults.rng,
-            self.num_robots,
-            self.impairments.spurious_rate,
-            lid._dir_body,
-            lid._start,
-            lid._end,
-            lid.config.height_m,
-            lid.config.ground_filter_m,
-        )
+        obs = {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}
+        obs.update(layers.observe(self._steps, edges))
+        return obs, info
 
     def render(self):
         if self.render_mode != "rgb_array":

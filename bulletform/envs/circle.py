@@ -16,7 +16,7 @@ class CircleFormationEnv(FormationEnvBase):
     Spaces, start, info and arguments as in :class:`~bulletform.envs.formation.FormationEnv`.
     With the paper's ``landmark_body="robot"`` the landmark looks like any other robot to LIDAR,
     so a learned policy cannot tell which neighbour to circle; the shipped circle policy was
-    trained with ``landmark_body="beacon"`` (README, "Circle: which robot is the landmark?").
+    trained with ``landmark_body="beacon"`` (docs/experiments.md, "Circle").
     """
 
     def __init__(self, d_star: float = D_STAR_M, num_mobile: int = 6, **common):

@@ -5,20 +5,20 @@ from __future__ import annotations
 from bulletform.envs.circle import CircleFormationEnv
 from bulletform.envs.formation import FormationEnv
 from bulletform.envs.line import LineFormationEnv
+from bulletform.tasks import task_class, team_size_of
+
+ENV_CLASSES = {
+    "triangulation": FormationEnv,
+    "line": LineFormationEnv,
+    "circle": CircleFormationEnv,
+}
 
 
 def make_env(task: str, num_robots: int | None = None, observe: bool = True, **kwargs):
-    """Construct the task's environment class directly (no wrappers; truncation is the caller's)."""
-    if task == "triangulation":
-        return FormationEnv(
-            num_robots=5 if num_robots is None else num_robots, observe=observe, **kwargs
-        )
-    if num_robots is not None and task == "line" and num_robots != 7:
-        raise ValueError("the line task has a fixed team of 5 mobile + 2 landmark robots")
-    if num_robots is not None and task == "circle" and num_robots != 7:
-        raise ValueError("the circle task has a fixed team of 6 mobile + 1 landmark robots")
-    if task == "line":
-        return LineFormationEnv(observe=observe, **kwargs)
-    if task == "circle":
-        return CircleFormationEnv(observe=observe, **kwargs)
-    raise ValueError(f"unknown task {task!r}; choose triangulation, line or circle")
+    """Construct the task's environment class directly (no wrappers; truncation is the caller's).
+    ``num_robots``: the team of a task of any size (default 5); a fixed team refuses another."""
+    task_class(task)  # an unknown task is refused, naming the tasks
+    team_size_of(task, num_robots)
+    if task_class(task).team_size is None:
+        kwargs["num_robots"] = 5 if num_robots is None else num_robots
+    return ENV_CLASSES[task](observe=observe, **kwargs)

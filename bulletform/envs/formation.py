@@ -36,7 +36,7 @@ class FormationEnv(FormationEnvBase):
     ## Starting State
     Positions uniform in a disc of ``start_radius`` m, at least 0.65 m apart: by default 5 m (the
     paper's) for N <= 20 and 5·√(N/20) m above, which keeps the density of 20 robots in 5 m
-    (``envs.base.start_radius_for``); a team that cannot be placed raises ``ValueError`` naming N,
+    (``envs.starts.start_radius_for``); a team that cannot be placed raises ``ValueError`` naming N,
     the radius and the spacing. Headings uniform in [0, 2π). ``reset(options={"positions": (N, 2), "headings": (N,)})``
     overrides either; ``options={"impairments": {...}}`` sets that episode's impairments.
 
@@ -46,7 +46,7 @@ class FormationEnv(FormationEnvBase):
     ## Info
     ``positions (N, 2)`` m, ``headings (N,)`` rad, ``expert_action (N, 2)`` (the teacher chosen by ``expert``), ``formation_error``,
     ``time`` s, ``landmark_mask (N,)``, ``edges`` (the Gabriel edges, i < j, as an
-    :class:`~bulletform.envs.base.EdgeList`: it reads like an ``(E, 2)`` int array, and is not an
+    :class:`~bulletform.envs.observation.EdgeList`: it reads like an ``(E, 2)`` int array, and is not an
     ndarray so that Gymnasium's vector envs, which stack ndarray entries, keep it as an object),
     ``num_edges`` (E).
 

@@ -2,9 +2,11 @@
 
 Agents ``robot_0 … robot_{M-1}`` are the mobile robots. Each agent observes its own occupancy map
 and its row of the GSO (over all N robots, landmarks included); it acts with its own ``[u_L, u_R]``.
-Every agent gets the team reward ``-formation_error``. With ``impairments``, each agent's info
-also holds its row of ``message_age`` (how old the newest message it holds from each robot is),
-and whether it is ``stopped`` or ``present``, when the env reports them.
+Every agent gets the team reward ``-formation_error``. With impaired communication its
+observation also holds ``message_age_row`` (how old the newest message it holds from each robot
+is, -1 = none). Its info holds its ``expert_action``, the team's ``formation_error`` (E_g/d*), its
+true ``position`` (m) and ``heading`` (rad) and, when the env reports them (impairments), whether
+it is ``stopped`` or ``present``. The Gymnasium env underneath is ``.env``.
 """
 
 from __future__ import annotations
@@ -20,6 +22,12 @@ from bulletform.occupancy import MAP_SIZE
 
 
 class FormationParallelEnv(ParallelEnv):
+    """The mobile robots of one formation env as PettingZoo agents (see the module docstring).
+
+    ``task``, ``num_robots`` and ``**kwargs`` go to :func:`~bulletform.envs.factory.make_env`;
+    an episode is truncated after ``max_steps`` steps (1200 = 60 s).
+    """
+
     metadata = {"name": "bulletform_formation_v0", "render_modes": ["rgb_array"]}
 
     def __init__(
@@ -40,22 +48,27 @@ class FormationParallelEnv(ParallelEnv):
 
     @functools.cache  # noqa: B019 - spaces are fixed per agent
     def observation_space(self, agent):
-        return spaces.Dict(
-            {
-                "occupancy": spaces.Box(0, 1, (MAP_SIZE, MAP_SIZE), np.uint8),
-                "gso_row": spaces.Box(0.0, 1.0, (self.n,), np.float32),
-            }
-        )
+        entries = {
+            "occupancy": spaces.Box(0, 1, (MAP_SIZE, MAP_SIZE), np.uint8),
+            "gso_row": spaces.Box(0.0, 1.0, (self.n,), np.float32),
+        }
+        team = self.env.observation_space
+        if "message_age" in team.spaces:  # impaired communication
+            age = team["message_age"]
+            entries["message_age_row"] = spaces.Box(-1, int(age.high.max()), (self.n,), np.int64)
+        return spaces.Dict(entries)
 
     @functools.cache  # noqa: B019
     def action_space(self, agent):
         return spaces.Box(-1.0, 1.0, (2,), np.float32)
 
     def _split(self, obs):
-        return {
-            a: {"occupancy": obs["occupancy"][i], "gso_row": obs["gso"][i]}
-            for a, i in zip(self.agents, self.mobile, strict=True)
-        }
+        out = {}
+        for a, i in zip(self.agents, self.mobile, strict=True):
+            out[a] = {"occupancy": obs["occupancy"][i], "gso_row": obs["gso"][i]}
+            if "message_age" in obs:
+                out[a]["message_age_row"] = obs["message_age"][i]
+        return out
 
     def reset(self, seed=None, options=None):
         self.agents = list(self.possible_agents)
@@ -68,12 +81,15 @@ class FormationParallelEnv(ParallelEnv):
 
     def _infos(self, info: dict) -> dict:
         """Each agent's share of the env's info: its expert action and, when the env reports
-        them (impairments), its row of ``message_age`` and its ``stopped`` / ``present`` flag."""
+        them (impairments), its ``stopped`` / ``present`` flag."""
         out = {}
         for a, i in zip(self.agents, self.mobile, strict=True):
-            out[a] = {"expert_action": info["expert_action"][i]}
-            if "message_age" in info:
-                out[a]["message_age_row"] = info["message_age"][i]
+            out[a] = {
+                "expert_action": info["expert_action"][i],
+                "formation_error": info["formation_error"],
+                "position": info["positions"][i],
+                "heading": float(info["headings"][i]),
+            }
             for key in ("stopped", "present"):
                 if key in info:
                     out[a][key] = bool(info[key][i])

@@ -1,9 +1,9 @@
 """Paired comparison of evaluation folders: the same random starts under two or more controllers.
 
-Rows of ``trials.jsonl`` pair up when they share task, team size, seed, duration and hand-over
-(the controller and the group differ); each source reports median, mean ± SD and success@10 %
+Rows of ``trials.jsonl`` pair up when they share task, team size, seed, duration, hand-over and
+impairments (the controller and the group differ); each source reports median, mean ± SD and success@10 %
 over the paired starts, and every source after the first is set against the first by an exact
-two-sided sign test on Ē_g/d* (pure functions; the CLI is ``python -m bulletform.compare``).
+two-sided sign test on Ē_g/d* (pure functions; the CLI is ``python -m bulletform compare``).
 """
 
 from __future__ import annotations
@@ -13,6 +13,8 @@ import math
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
+
+from bulletform.tasks import TASKS
 
 
 @dataclass(frozen=True)
@@ -36,14 +38,44 @@ class Source:
 
 
 def start_key(row: dict) -> tuple:
-    """What makes two rows the same start: task, team size, seed, duration (s), hand-over (s)."""
+    """What makes two rows the same start: task, team size, seed, duration (s), hand-over (s) and
+    the impairments (their JSON as the row records it; "" = none)."""
     return (
         row["task"],
         row.get("num_robots"),
         int(row["seed"]),
         float(row["duration_s"]),
         float(row.get("handover_s") or 0.0),
+        str(row.get("impairments") or "") + (f"|start-{row['start']}" if row.get("start") else ""),
     )
+
+
+def superseded_weights(source: Source) -> list[str]:
+    """Notes on rows of ``source`` replaced by a later row of the same start and controller that
+    ran other weights (``policy_sha256``): a label that held two networks."""
+    path = source.folder / "trials.jsonl"
+    seen: dict[tuple, str] = {}
+    pairs: set[tuple[str, str, str]] = set()
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+            key, ctrl = start_key(row), row["controller"]
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            continue
+        if source.controller is not None and ctrl != source.controller:
+            continue
+        sha = row.get("policy_sha256")
+        if sha is None:
+            continue
+        before = seen.get((ctrl, *key))
+        if before is not None and before != sha:
+            pairs.add((ctrl, before[:8], sha[:8]))
+        seen[(ctrl, *key)] = sha
+    return [
+        f"{source.label}: {ctrl!r} rows of weights {old}... were replaced by later rows of "
+        f"{new}... on the same starts; the later ones are compared"
+        for ctrl, old, new in sorted(pairs)
+    ]
 
 
 def load_rows(source: Source) -> dict[tuple, dict]:
@@ -121,20 +153,22 @@ def summarise(errors_pct: list[float], successes: list[bool]) -> Summary:
 
 
 def paired_groups(tables: list[dict[tuple, dict]]) -> dict[tuple, list[tuple]]:
-    """(task, team size, duration, hand-over) -> the sorted start keys every source has."""
+    """(task, team size, duration, hand-over, impairments) -> the sorted start keys every source
+    has."""
     common = set(tables[0]).intersection(*tables[1:])
     groups: dict[tuple, list[tuple]] = {}
-    for key in sorted(common, key=lambda k: (k[0], k[1] or 0, k[3], k[4], k[2])):
-        task, n, seed, duration, handover = key
-        groups.setdefault((task, n, duration, handover), []).append(key)
+    for key in sorted(common, key=lambda k: (k[0], k[1] or 0, k[3], k[4], k[5], k[2])):
+        task, n, seed, duration, handover, impairments = key
+        groups.setdefault((task, n, duration, handover, impairments), []).append(key)
     return groups
 
 
 def _group_title(group: tuple) -> str:
-    task, n, duration, handover = group
-    title = f"{task}" + (f", N = {n}" if task == "triangulation" else "")
+    task, n, duration, handover, impairments = group
+    title = f"{task}" + (f", N = {n}" if TASKS[task].team_size is None else "")
     title += f", {duration:g} s"
-    return title + (f", expert for the first {handover:g} s" if handover else "")
+    title += f", expert for the first {handover:g} s" if handover else ""
+    return title + (f", impairments `{impairments}`" if impairments else "")
 
 
 def _differences(rows: list[dict], label: str) -> list[str]:
@@ -155,12 +189,13 @@ def compare(sources: list[Source], per_start: bool = True) -> str:
     groups = paired_groups(tables)
     if not groups:
         raise ValueError(
-            "the folders share no start (same task, team size, seed, duration and hand-over)"
+            "the folders share no start (same task, team size, seed, duration, hand-over and "
+            "impairments)"
         )
     labels = [chr(ord("A") + i) for i in range(len(sources))]
     out = ["# Paired comparison", ""]
     out += [f"- {lab}: `{s.label}`" for lab, s in zip(labels, sources, strict=True)]
-    notes = []
+    notes = [n for s in sources for n in superseded_weights(s)]
     for lab, table in zip(labels, tables, strict=True):
         notes += _differences(list(table.values()), lab)
     for field, what in (("physics", "physics"), ("cpu", "CPU")):

@@ -12,16 +12,17 @@ from __future__ import annotations
 
 import json
 import re
-import tomllib
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
 from bulletform.constants import DT_S
 from bulletform.machine import cpu_isa, cpu_model
 from bulletform.policy.checkpoint import policy_fingerprint  # noqa: F401  (also re-exported)
+from bulletform.tasks import task_class
 
 PAPER_SIZES = [4, 5, 6, 7, 8, 9]
 
@@ -30,7 +31,9 @@ PAPER_SIZES = [4, 5, 6, 7, 8, 9]
 class Trial:
     group: str  # "table2", "scalability", "shapes"
     task: str
-    controller: str  # "expert", "modular" (a built-in, BUILTIN_CONTROLLERS) or a policy name/path
+    controller: (
+        str  # "expert", "modular", "modular-fixed" (BUILTIN_CONTROLLERS) or a policy name/path
+    )
     num_robots: int | None
     seed: int
     duration_s: float
@@ -40,6 +43,7 @@ class Trial:
     forward_deadband: float = 0.0  # > 0: the policy's forward dead band (Policy)
     expert: str = "paper"  # the triangulation teacher of an expert trial (env keyword ``expert``)
     impairments: str = ""  # JSON of the env keyword ``impairments`` ("" = none)
+    start: str = ""  # "" = the seed's random start; "lattice" = an exact triangulation (hold row)
 
     @property
     def key(self) -> str:
@@ -47,6 +51,7 @@ class Trial:
         key += f"|handover{self.handover_s}" if self.handover_s else ""
         key += f"|expert-{self.expert}" if self.expert != "paper" else ""
         key += f"|impairments{self.impairments}" if self.impairments else ""
+        key += f"|start-{self.start}" if self.start else ""
         return key + (f"|deadband{self.forward_deadband}" if self.forward_deadband else "")
 
 
@@ -64,13 +69,22 @@ _PROTOCOL_KEYS = {
     "animation",
 }
 
-BUILTIN_CONTROLLERS = ("expert", "modular")  # controllers that are not a policy file
+BUILTIN_CONTROLLERS = (
+    "expert",
+    "modular",
+    "modular-fixed",
+)  # controllers that are not a policy file
+MODULAR_OFFSET = (
+    "range-table-2026-12-23"  # recorded in "modular" rows: rows without it ran the fixed offset
+)
 ANIMATION_EVERY = 10  # control steps between GIF frames (10 x DT_S = 0.5 s)
 
 
 def load_protocol(path: str | Path) -> dict:
-    with open(path, "rb") as fh:
-        cfg = tomllib.load(fh)
+    """A protocol TOML with its ``extends`` chain resolved (:func:`bulletform.recipes.read_recipe`)."""
+    from bulletform.recipes import read_recipe
+
+    cfg = read_recipe(path)
     if cfg.get("kind", "paper") not in ("paper", "scale", "robustness"):
         raise ValueError(
             f"{path}: kind must be 'paper' (the default), 'scale' or 'robustness', "
@@ -151,34 +165,13 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
     import torch
 
     from bulletform.evaluation.rollout import run_trial
-    from bulletform.policy.checkpoint import load_policy
 
     torch.set_num_threads(1)
-    controller, extra = "expert", {"cpu": cpu_model(), "cpu_isa": cpu_isa()}
-    if trial.controller == "modular":
-        from bulletform.modular import ModularController
-
-        if trial.task != "triangulation":
-            raise ValueError("the modular baseline forms the triangulation only")
-        controller = ModularController()
-    elif trial.controller != "expert":
-        extra["policy_sha256"] = policy_fingerprint(trial.controller)
-        # a rewritten file is reloaded
-        cache_key = (trial.controller, extra["policy_sha256"], trial.forward_deadband)
-        if cache_key not in _POLICIES:
-            _POLICIES[cache_key] = load_policy(
-                trial.controller, fast=True, forward_deadband=trial.forward_deadband
-            )
-        controller = _POLICIES[cache_key]
-        if trial.forward_deadband:
-            extra["forward_deadband"] = trial.forward_deadband
-        if controller.task not in (None, trial.task):
-            raise ValueError(
-                f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"
-            )
+    extra: dict[str, Any] = {"cpu": cpu_model(), "cpu_isa": cpu_isa()}
+    controller = _controller_of(trial, extra)
     env_kwargs = getattr(controller, "env_kwargs", {})
     if controller == "expert" and trial.expert != "paper":  # "paper" is run_trial's default
-        if trial.task != "triangulation":
+        if trial.expert not in task_class(trial.task).teachers:
             raise ValueError(f"expert={trial.expert!r} is a triangulation teacher")
         env_kwargs = {"expert": trial.expert}
     if trial.impairments:
@@ -196,9 +189,44 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
         env_kwargs=env_kwargs,
         render_every=ANIMATION_EVERY if trial.animate else 0,
         handover_s=trial.handover_s,
+        start=trial.start,
     )
     rec, frames = res.pop("record", None), res.pop("frames", None)
     return {**asdict(trial), **res, **extra, "key": trial.key}, rec, frames
+
+
+def _controller_of(trial: Trial, extra: dict) -> Any:
+    """The trial's controller: ``"expert"``, a modular baseline or a loaded policy (cached per
+    process and weights file); what identifies it goes into ``extra``."""
+    from bulletform.policy.checkpoint import load_policy
+
+    controller: Any = "expert"
+    if trial.controller in ("modular", "modular-fixed"):
+        from bulletform.modular import CENTRE_OFFSET_M, ModularController
+
+        if not task_class(trial.task).modular_baseline:
+            raise ValueError("the modular baseline forms the triangulation only")
+        if trial.controller == "modular":
+            controller = ModularController()
+            extra["modular_offset"] = MODULAR_OFFSET
+        else:  # the baseline as it was before 2026-12-23: one offset for every range
+            controller = ModularController(centre_offset_m=CENTRE_OFFSET_M)
+    elif trial.controller != "expert":
+        extra["policy_sha256"] = policy_fingerprint(trial.controller)
+        # a rewritten file is reloaded
+        cache_key = (trial.controller, extra["policy_sha256"], trial.forward_deadband)
+        if cache_key not in _POLICIES:
+            _POLICIES[cache_key] = load_policy(
+                trial.controller, fast=True, forward_deadband=trial.forward_deadband
+            )
+        controller = _POLICIES[cache_key]
+        if trial.forward_deadband:
+            extra["forward_deadband"] = trial.forward_deadband
+        if controller.task not in (None, trial.task):
+            raise ValueError(
+                f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"
+            )
+    return controller
 
 
 def record_name(row: dict) -> str:
@@ -285,6 +313,8 @@ def _still_valid(row: dict, fingerprints: dict[str, str]) -> bool:
     if row.get("physics") != _physics_of(row.get("env_kwargs") or {}):
         return False
     ctrl = row.get("controller")
+    if ctrl == "modular" and row.get("modular_offset") != MODULAR_OFFSET:
+        return False  # the modular baseline of an earlier calibration
     return ctrl in BUILTIN_CONTROLLERS or (
         ctrl in fingerprints and row.get("policy_sha256") == fingerprints[ctrl]
     )
@@ -324,6 +354,23 @@ def finished_rows(trials: list[Trial], out_dir: Path) -> list[dict]:
     return [done[t.key] for t in trials if t.key in done]
 
 
+def _kept_rows(path: Path, trials: list[Trial], resume: bool) -> dict[str, dict]:
+    """With ``resume``, the rows of ``trials.jsonl`` at ``path`` that ``trials`` may keep (by
+    key; stale weights or physics run again, :func:`_finished`); without, none, and the file
+    is removed."""
+    if resume and path.exists():
+        done, stale = _finished(path, trials)
+        if stale:
+            print(
+                f"resume: {len(stale)} finished trial(s) ran with other weights or physics;"
+                " running them again"
+            )
+        return done
+    if path.exists():
+        path.unlink()
+    return {}
+
+
 def run_trials(
     trials: list[Trial],
     out_dir: Path,
@@ -351,16 +398,7 @@ def run_trials(
     records = out_dir / "records"
     records.mkdir(exist_ok=True)
     path = out_dir / "trials.jsonl"
-    done: dict[str, dict] = {}
-    if resume and path.exists():
-        done, stale = _finished(path, trials)
-        if stale:
-            print(
-                f"resume: {len(stale)} finished trial(s) ran with other weights or physics;"
-                " running them again"
-            )
-    elif path.exists():
-        path.unlink()
+    done = _kept_rows(path, trials, resume)
     # longest first (robots x duration, LIDAR on), so no worker idles on one long trial at the end;
     # results do not depend on the order (per-trial seeds)
     todo = sorted(

@@ -10,8 +10,9 @@ import numpy as np
 
 from bulletform.constants import D_STAR_M
 from bulletform.metrics import ring_centre
+from bulletform.tasks import Circle
 
-PAPER = {
+PAPER: dict[str, dict] = {
     "expert_n5": {"group_error": 1.76, "t_converge": 12.9},
     "learned_n5": {"group_error": 3.12, "t_converge": 18.2},
     "line": {"ours": (1.8, 1.1), "agarwal": (7.4, 2.9)},
@@ -86,7 +87,7 @@ def circle_centre_lines(results: list[dict]) -> list[str]:
         rows = [
             r
             for r in results
-            if r["task"] == "circle"
+            if r["task"] == Circle.name
             and (r["controller"] == "expert") == expert
             and "final_positions" in r
         ]
@@ -160,6 +161,16 @@ def cpu_listing(rows: list[dict]) -> str:
 
 
 def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
+    """``summary.md`` of the paper's protocol: provenance, Table 2 and Fig. 5, Fig. 6, the rows
+    beyond the paper's sizes, the other shapes (Fig. 7); ``results.json`` beside it."""
+    lines = _provenance_lines(results, header)
+    for section in (_table2_lines, _fig6_lines, _scalability_lines, _shapes_lines):
+        lines += section(results)
+    return save_report(out_dir, lines, results)
+
+
+def _provenance_lines(results: list[dict], header: str) -> list[str]:
+    """The header: metrics, weights, CPUs and physics of the trials."""
     lines = [
         f"# bulletform evaluation — {header}",
         "",
@@ -184,6 +195,12 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
     )
     listed = ", ".join(f"{c} ({n})" for c, n in sorted(physics.items()))
     lines += [f"Trials per physics (settings, URDFs' SHA-256): {listed}.", ""]
+    return lines
+
+
+def _table2_lines(results: list[dict]) -> list[str]:
+    """Table 2 and Fig. 5: the learned policy's and the expert's rows per N."""
+    lines = []
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
     trained = trained_with(results, ("table2",))
     for expert in (False, True):
@@ -209,6 +226,12 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
         "Paper (learned, Table 2): success 100 % at 10 % tolerance for N = 4…9; median Ē_g/d* 2–6 %.",
         "",
     ]
+    return lines
+
+
+def _fig6_lines(results: list[dict]) -> list[str]:
+    """Fig. 6: expert against learned at N = 5 (when both ran)."""
+    lines = []
     e5, l5 = _rows(results, "table2", True, n=5), _rows(results, "table2", False, n=5)
     if e5 and l5:
         lines += [
@@ -229,6 +252,12 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
             "learned against expert within this table.",
             "",
         ]
+    return lines
+
+
+def _scalability_lines(results: list[dict]) -> list[str]:
+    """The rows beyond the paper's sizes."""
+    lines = []
     scal = [r for r in results if r["group"] == "scalability"]
     if scal:
         names = ", ".join(f"`{c}`" for c in sorted({r["controller"] for r in scal}))
@@ -246,6 +275,12 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
                 f"{_fmt(_q([r['group_error'] for r in rows])[0], 100)} |"
             )
         lines.append("")
+    return lines
+
+
+def _shapes_lines(results: list[dict]) -> list[str]:
+    """Fig. 7: line and circle, learned and expert."""
+    lines = []
     shapes = [r for r in results if r["group"] == "shapes"]
     if shapes:
         lines += [
@@ -272,7 +307,7 @@ def write_summary(results: list[dict], out_dir: Path, header: str) -> str:
         lines.append("")
         lines += circle_centre_lines(results)
         lines += landmark_view_lines(results)
-    return save_report(out_dir, lines, results)
+    return lines
 
 
 def save_report(out_dir: str | Path, lines: list[str], results) -> str:
@@ -309,9 +344,6 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from bulletform.recording import EpisodeRecord
 
     made = []
     sizes = sorted({r["num_robots"] for r in results if r["group"] == "table2"})
@@ -336,39 +368,43 @@ def write_figures(results: list[dict], out_dir: Path) -> list[str]:
             )
         )
     # Fig. 4 / 7: trajectories and inter-robot distances from the recorded episodes
-    for r in results:
-        if not r.get("record"):
-            continue
-        rec = EpisodeRecord.load(out_dir / "records" / r["record"])
-        fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4.5))
-        k_all = range(len(rec.times))
-        for i in range(rec.positions.shape[1]):
-            a1.plot(rec.positions[:, i, 0], rec.positions[:, i, 1], lw=1)
-            a1.plot(*rec.positions[::200, i].T, "^", ms=4)
-        last = rec.edges_at(len(rec.times) - 1)
-        for i, j in last:
-            a1.plot(*rec.positions[-1, [i, j]].T, "k-", lw=1.5)
-        a1.set_aspect("equal")
-        a1.set_title("trajectories (markers every 10 s), final Gabriel graph")
-        sample = list(k_all)[::4]
-        for k in sample:
-            e = rec.edges_at(k)
-            d = np.linalg.norm(rec.positions[k, e[:, 0]] - rec.positions[k, e[:, 1]], axis=1)
-            a0.plot(np.full(len(d), rec.times[k]), d, ",", color="tab:blue")
-        a0.axhline(rec.d_star, color="k", ls="--", lw=1)
-        a0.set_xlabel("t (s)")
-        a0.set_ylabel("Gabriel-edge lengths d_ij (m)")
-        a0.set_ylim(0, 6)
-        ctrl = "expert" if r["controller"] == "expert" else "learned"
-        fig.suptitle(
-            f"{r['task']}, {ctrl}, N = {r['num_robots']}, Ē_g/d* = {100 * r['group_error']:.2f} %"
-        )
-        fig.tight_layout()
-        name = f"episode_{Path(r['record']).stem}.png"
-        fig.savefig(out_dir / name, dpi=90)
-        plt.close(fig)
-        made.append(name)
+    made += [_episode_figure(r, out_dir) for r in results if r.get("record")]
     return made
+
+
+def _episode_figure(r: dict, out_dir: Path) -> str:
+    """Fig. 4 / 7 of a recorded trial ``r``: its Gabriel-edge lengths over time beside its
+    trajectories and final graph, as ``episode_<record>.png`` in ``out_dir``; returns the name."""
+    import matplotlib.pyplot as plt
+
+    from bulletform.recording import EpisodeRecord
+
+    rec = EpisodeRecord.load(out_dir / "records" / r["record"])
+    fig, (a0, a1) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for i in range(rec.positions.shape[1]):
+        a1.plot(rec.positions[:, i, 0], rec.positions[:, i, 1], lw=1)
+        a1.plot(*rec.positions[::200, i].T, "^", ms=4)
+    for i, j in rec.edges_at(len(rec.times) - 1):
+        a1.plot(*rec.positions[-1, [i, j]].T, "k-", lw=1.5)
+    a1.set_aspect("equal")
+    a1.set_title("trajectories (markers every 10 s), final Gabriel graph")
+    for k in range(0, len(rec.times), 4):
+        e = rec.edges_at(k)
+        d = np.linalg.norm(rec.positions[k, e[:, 0]] - rec.positions[k, e[:, 1]], axis=1)
+        a0.plot(np.full(len(d), rec.times[k]), d, ",", color="tab:blue")
+    a0.axhline(rec.d_star, color="k", ls="--", lw=1)
+    a0.set_xlabel("t (s)")
+    a0.set_ylabel("Gabriel-edge lengths d_ij (m)")
+    a0.set_ylim(0, 6)
+    ctrl = "expert" if r["controller"] == "expert" else "learned"
+    fig.suptitle(
+        f"{r['task']}, {ctrl}, N = {r['num_robots']}, Ē_g/d* = {100 * r['group_error']:.2f} %"
+    )
+    fig.tight_layout()
+    name = f"episode_{Path(r['record']).stem}.png"
+    fig.savefig(out_dir / name, dpi=90)
+    plt.close(fig)
+    return name
 
 
 def write_gif(frames: np.ndarray, path: Path, frame_s: float) -> str:

@@ -16,7 +16,8 @@ from bulletform.evaluation.protocol import Trial
 from bulletform.tasks import TRIANGULATION_EXPERTS
 
 SCALE_KEYS = {"kind", "base_seed", "controllers", "blocks", "animation_n", "record_first"}
-BLOCK_KEYS = {"sizes", "trials", "duration_s"}
+BLOCK_KEYS = {"sizes", "trials", "duration_s", "start"}
+HOLD = "hold"  # the group of a block with start = "lattice": the team starts formed
 
 
 def parse_controller(name: str) -> tuple[str, str]:
@@ -61,6 +62,9 @@ def build_scale_trials(cfg: dict) -> list[Trial]:
         if bad:
             raise ValueError(f"blocks[{k}]: unknown key(s) {sorted(bad)}")
         sizes = block.get("sizes", [])
+        start = block.get("start", "")
+        if start not in ("", "lattice"):
+            raise ValueError(f"blocks[{k}].start must be 'lattice' (a hold block), got {start!r}")
         trials, dur = block.get("trials", 0), block.get("duration_s", 60.0)
         if not isinstance(trials, int) or not isinstance(dur, (int, float)):
             raise ValueError(f"blocks[{k}]: trials must be an integer and duration_s a number")
@@ -73,22 +77,23 @@ def build_scale_trials(cfg: dict) -> list[Trial]:
         if not 1 <= trials < 100 or dur <= 0:
             raise ValueError(f"blocks[{k}]: trials must be in 1..99 and duration_s > 0")
         for n in sizes:
-            if n in seen:
+            if (start, n) in seen:
                 raise ValueError(f"blocks[{k}].sizes: N = {n} is in two blocks")
-            seen.add(n)
+            seen.add((start, n))
             for s in range(trials):
                 for ctrl, teacher in parsed:
                     out.append(
                         Trial(
-                            "scale",
+                            HOLD if start else "scale",
                             "triangulation",
                             ctrl,
                             n,
                             seed0 + 100 * n + s,
                             dur,
                             record=s == 0 and bool(cfg.get("record_first", True)),
-                            animate=s == 0 and n == gif_n and ctrl == first_learned,
+                            animate=s == 0 and n == gif_n and ctrl == first_learned and not start,
                             expert=teacher,
+                            start=start,
                         )
                     )
     return out
@@ -122,7 +127,8 @@ def write_scale_summary(rows: list[dict], out_dir: Path, header: str) -> str:
     median Ē_g/d* with its interquartile range."""
     from bulletform.evaluation.report import cpu_listing, save_report
 
-    sizes, labels, cells = scale_table(rows)
+    hold = [r for r in rows if r.get("group") == HOLD]
+    sizes, labels, cells = scale_table([r for r in rows if r.get("group") != HOLD])
     lines = [
         f"# bulletform team-size evaluation — {header}",
         "",
@@ -132,9 +138,33 @@ def write_scale_summary(rows: list[dict], out_dir: Path, header: str) -> str:
         "",
         f"CPU: {cpu_listing(rows)}.",
         "",
-        "| N | " + " | ".join(labels) + " |",
-        "|---|" + "---|" * len(labels),
+        *_cell_table(sizes, labels, cells),
+        "",
     ]
+    if hold:
+        lines += _hold_lines(hold)
+    return save_report(out_dir, lines, rows)
+
+
+def _hold_lines(rows: list[dict]) -> list[str]:
+    """The hold table: teams started in an exact triangulation (every Gabriel edge at d*)."""
+    sizes, labels, cells = scale_table(rows)
+    dur = sorted({r["duration_s"] for r in rows})
+    lines = [
+        f"## Hold: from an exact triangulation ({', '.join(f'{d:g}' for d in dur)} s)",
+        "",
+        "The robots start on the N sites of a triangular lattice of spacing d* nearest to a site "
+        "(E_g/d* = 0 at t = 0), headings from the seed. Each cell as above.",
+        "",
+        *_cell_table(sizes, labels, cells),
+        "",
+    ]
+    return lines
+
+
+def _cell_table(sizes: list[int], labels: list[str], cells: dict) -> list[str]:
+    """Markdown rows: per N and controller, success@10 % (starts), median Ē_g/d* [IQR]."""
+    lines = ["| N | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
     for n in sizes:
         row = [str(n)]
         for lab in labels:
@@ -145,8 +175,7 @@ def write_scale_summary(rows: list[dict], out_dir: Path, header: str) -> str:
             med, lo, hi, ok = _stats(got)
             row.append(f"{ok:.0f} % ({len(got)}), {med:.2f} % [{lo:.2f}–{hi:.2f}]")
         lines.append("| " + " | ".join(row) + " |")
-    lines.append("")
-    return save_report(out_dir, lines, rows)
+    return lines
 
 
 def write_scale_figure(rows: list[dict], out_dir: Path) -> str:
@@ -156,7 +185,7 @@ def write_scale_figure(rows: list[dict], out_dir: Path) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sizes, labels, cells = scale_table(rows)
+    sizes, labels, cells = scale_table([r for r in rows if r.get("group") != HOLD])
     fig, (ax_e, ax_s) = plt.subplots(1, 2, figsize=(11, 4))
     for lab in labels:
         ns = [n for n in sizes if (lab, n) in cells]

@@ -17,9 +17,10 @@ import torch
 from bulletform.envs.factory import make_env
 from bulletform.learning.config import TrainConfig
 from bulletform.occupancy import blind_robots, landmarks_in_view
-from bulletform.policy.checkpoint import Policy
 from bulletform.policy.fast import FastPolicy
 from bulletform.policy.model import FormationPolicy, gso_to_edge_index
+from bulletform.policy.runtime import Policy
+from bulletform.tasks import task_class
 
 HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark or blind start
 
@@ -30,7 +31,9 @@ def episode_seed(seed: int, episode: int) -> int:
 
 
 def env_kwargs_of(config: TrainConfig) -> dict:
-    """The env keywords a run trains with (and its policy file records)."""
+    """The env keywords a run trains with (and its policy file records); the teacher is that
+    of the run's last stage."""
+    config = config.at(config.episodes)
     kwargs = {"landmark_body": config.landmark_body}
     if config.map_frame != "body":  # written only when set, so earlier policies' kwargs agree
         kwargs["map_frame"] = config.map_frame
@@ -39,7 +42,38 @@ def env_kwargs_of(config: TrainConfig) -> dict:
     return kwargs
 
 
+SHARE_LEVELS = (0.01, 0.02, 0.05)  # E_g/d* levels whose snapshot counts an episode reports
+
+
+def snapshot_shares(errors: list[float]) -> dict[str, int]:
+    """How many of an episode's snapshots were taken below each E_g/d* level of ``SHARE_LEVELS``
+    (keys "1%", "2%", "5%")."""
+    e = np.asarray(errors, dtype=float)
+    return {f"{round(100 * lv)}%": int((e < lv).sum()) for lv in SHARE_LEVELS}
+
+
 Sink = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+EARLY_STOP_WINDOW_S = 20.0  # an episode stops once E_g/d*'s mean over this trailing window is low
+
+
+class TrailingMean:
+    """The mean of the values added in the last ``window_s`` seconds (``add`` returns it)."""
+
+    def __init__(self, window_s: float):
+        self.window_s = window_s
+        self._items: deque[tuple[float, float]] = deque()
+        self._sum = 0.0
+
+    def add(self, t: float, value: float) -> float:
+        self._items.append((t, value))
+        self._sum += value
+        while self._items[0][0] < t - self.window_s - 1e-9:
+            self._sum -= self._items.popleft()[1]
+        return self.mean
+
+    @property
+    def mean(self) -> float:
+        return self._sum / len(self._items)
 
 
 class Collector:
@@ -54,19 +88,22 @@ class Collector:
         self.n = self.env.num_robots
         self.mobile = ~self.env.landmark_mask
 
-    def env_of(self, num_robots: int):
-        """The training env with ``num_robots`` robots (triangulation; line and circle: their one)."""
+    def env_of(self, num_robots: int, expert: str | None = None):
+        """The training env with ``num_robots`` robots (triangulation; line and circle: their
+        one) and the teacher ``expert`` (default: the run's first)."""
         cfg = self.cfg
-        key = num_robots if cfg.task == "triangulation" else None
-        if key not in self._envs:
-            teacher = {"expert": cfg.expert} if cfg.task == "triangulation" else {}
-            self._envs[key] = make_env(
+        task = task_class(cfg.task)
+        size = num_robots if task.team_size is None else None
+        expert = expert or cfg.expert
+        if (size, expert) not in self._envs:
+            teacher = {"expert": expert} if len(task.teachers) > 1 else {}
+            self._envs[size, expert] = make_env(
                 cfg.task,
-                key,
+                size,
                 lidar={"noise_std_m": cfg.lidar_noise_std_m},
-                **{**teacher, **self.env_kwargs},
+                **{**self.env_kwargs, **teacher},
             )
-        return self._envs[key]
+        return self._envs[size, expert]
 
     def _landmark_hidden(self, info: dict) -> bool:
         """Some landmark lies in no mobile robot's map square now (its expert label is unobservable)."""
@@ -88,9 +125,9 @@ class Collector:
         episode, so resume sees the same starts), the first start in a fixed sequence of seeds
         derived from the episode's that hides some landmark from every mobile robot's map (that
         leaves some mobile robot's map without any other robot)."""
-        cfg = self.cfg
+        cfg = self.cfg.at(episode)  # the settings of the episode's stage
         seed = episode_seed(cfg.seed, episode)
-        env = self.env_of(cfg.episode_num_robots(episode))
+        env = self.env_of(cfg.episode_num_robots(episode), cfg.expert)
         options = {"impairments": cfg.episode_impairments(episode)} if cfg.impairments else None
         obs, info = env.reset(seed=seed, options=options)
         coin = np.random.default_rng([cfg.seed, episode, 1]).random()
@@ -110,10 +147,10 @@ class Collector:
     def _learner_actions(self, model, obs, fast, info: dict | None = None) -> np.ndarray:
         """The learner's actions: ``fast`` (a :class:`FastPolicy` of the current weights, equal
         to eval-mode eager within 1e-4, or under impaired messages a fast
-        :class:`~bulletform.policy.checkpoint.Policy` acting on those it holds) if given, else
+        :class:`~bulletform.policy.runtime.Policy` acting on those it holds) if given, else
         the eager model (bf16 runs)."""
-        if info is not None and "message_age" in info:
-            return fast.act(obs, message_age=info["message_age"])
+        if "message_age" in obs:  # a runtime Policy: each robot acts on the messages it holds
+            return fast.act(obs)
         if fast is not None:
             return fast.act(obs["occupancy"], obs["gso"])
         model.eval()
@@ -127,22 +164,22 @@ class Collector:
         """Episode ``episode`` with the learner ``model`` (its weights are not changed), the
         β coin flips drawn from ``rng``; each kept snapshot goes to ``sink(maps, gso, expert)``.
         Returns the episode's statistics (``last_obs``: the final observation)."""
-        cfg = self.cfg
+        cfg = self.cfg.at(episode)  # the settings of the episode's stage
         beta = cfg.beta(episode)
-        env = self.env_of(cfg.episode_num_robots(episode))
+        env = self.env_of(cfg.episode_num_robots(episode), cfg.expert)
         n = env.num_robots
         mobile = ~env.landmark_mask
         obs, info = self.start(episode)
         steps = int(round(cfg.max_episode_s / env.dt))
         stride = max(1, int(round(cfg.sample_every_s / env.dt)))
-        window = deque()
-        wsum = 0.0
+        window = TrailingMean(EARLY_STOP_WINDOW_S)
         samples = 0
+        sample_errors = []  # E_g/d* of each kept snapshot (the data set's share near convergence)
         learner_share = []
         skipped = 0
         t = 0.0
         fast = None if cfg.bf16 else FastPolicy(model)  # the weights are fixed for the episode
-        if "message_age" in info:  # impaired links: the policy keeps features for old messages
+        if "message_age" in obs:  # impaired links: the policy keeps features for old messages
             fast = Policy(model, fast=True)
             fast.reset(env.impairments.message_max_age_steps)
         for k in range(steps):
@@ -153,6 +190,7 @@ class Collector:
                 else:
                     sink(obs["occupancy"], obs["gso"], expert)
                     samples += 1
+                    sample_errors.append(info["formation_error"])
             follow_expert = rng.random(n) < beta
             # a policy on impaired links runs every step: its kept features must not skip one
             if not follow_expert.all() or isinstance(fast, Policy):
@@ -163,20 +201,17 @@ class Collector:
                 action = expert
             learner_share.append(1.0 - follow_expert[mobile].mean())
             obs, _, _, _, info = env.step(action)
-            t, e = info["time"], info["formation_error"]
-            window.append((t, e))
-            wsum += e
-            while window[0][0] < t - 20.0 - 1e-9:
-                wsum -= window.popleft()[1]
-            if wsum / len(window) < cfg.early_stop_error:
+            t = info["time"]
+            if window.add(t, info["formation_error"]) < cfg.early_stop_error:
                 break
         return {
             "beta": beta,
             "num_robots": n,
             "impairments": env.impairments.changed(),
             "length_s": t,
-            "formation_error": wsum / len(window),
+            "formation_error": window.mean,
             "samples": samples,
+            "samples_below": snapshot_shares(sample_errors),
             "skipped": skipped,
             "learner_share": float(np.mean(learner_share)),
             "last_obs": obs,

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import itertools
-import tomllib
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import get_type_hints
 
@@ -13,7 +12,28 @@ import numpy as np
 from bulletform.constants import TRIANGULATION_EXPERTS
 from bulletform.occupancy import MAP_FRAMES
 from bulletform.policy.aggregation_gnn import AGGREGATIONS
+from bulletform.tasks import TASKS
 
+STAGE_KEYS = (
+    "lr",
+    "relative_loss_floor",
+    "beta_start",
+    "beta_decay",
+    "beta_every",
+    "team_sizes",
+    "batch_by_team_size",
+    "max_episode_s",
+    "early_stop_error",
+    "updates_per_episode",
+    "batch_size",
+    "impairments",
+    "impairments_per_episode",
+    "clean_episode_share",
+    "expert",
+)  # the settings a stage of a run may change (none of them changes the network)
+STAGE_ONLY_KEYS = ("new_data_set",)
+"""keys of a stage that are no setting: ``new_data_set = true`` starts an empty data set at the
+stage's first episode (the updates from then on draw only the stage's own snapshots)"""
 MAX_TEAM_SIZE = 255  # the mixed-size data set keeps each record's team size in one byte
 
 
@@ -50,6 +70,11 @@ class TrainConfig:
     """episodes between beta decays (paper: 50)"""
     lr: float = 1e-4
     """RMSprop learning rate (paper: 1e-4)"""
+    relative_loss_floor: float = 0.0
+    """0 = the paper's MSE (eq. 4); > 0: each robot's squared action error is weighed by
+    1 / (|u*|² + floor²), the weights scaled to mean 1 over the mini-batch, so the small
+    commands of a nearly formed team count about as much as the large ones of a scattered one
+    (normalised wheel-speed units; 0.05 = 6 cm/s)"""
     batch_size: int = 16
     """mini-batch B in robot samples (paper: 16); drawn as ceil(B / mobile robots) whole-team snapshots"""
     updates_per_episode: int = 200
@@ -84,9 +109,9 @@ class TrainConfig:
     map_frame: str = "body"
     """the maps' axes: body (the paper's egocentric maps) or world (turned by each robot's heading,
     as with a compass; ``occupancy.to_world_frame``; such a map hides the robot's own heading, and
-    the line recipe failed on it, ``reports/line-compass/``) or compass (egocentric, with a mark
+    the line recipe failed on it, ``experiments/line-compass/report/``) or compass (egocentric, with a mark
     on the border towards world +x that gives the heading; ``occupancy.add_compass``; the shipped
-    line policy is trained on it, ``train/quick-line-heading.toml``, ``reports/line-heading-240/``)"""
+    line policy is trained on it, ``train/quick-line-heading.toml``, ``experiments/line-heading-240/report/``)"""
     expert: str = "paper"
     """the triangulation teacher whose labels the learner imitates and that drives β's share:
     paper (eq. (7), the paper's) or lattice (eq. (7) plus an attraction to a fitted lattice patch,
@@ -145,18 +170,41 @@ class TrainConfig:
     clean_episode_share: float = 0.0
     """share of episodes run with no impairments at all, drawn per episode by a generator of its
     own ``(seed, episode, 4)`` (the others' draws are as without it); 0 = every episode impaired"""
+    stages: tuple = ()
+    """a curriculum inside one run: TOML ``[[stages]]`` tables, each with ``start`` (its first
+    episode, 2..episodes, strictly increasing) and keys of ``STAGE_KEYS`` that replace the
+    settings from that episode on (a stage builds on the one before it). A stage that sets any
+    ``beta_*`` key restarts β's decay at its first episode; ``new_data_set = true`` starts an
+    empty data set there (as a new trainer run warm-started from the last weights would, but
+    with the optimiser's state kept). Empty (the default) = one stage"""
+    beta_origin: int = 0
+    """the episode before the one β's decay counts from (set by :meth:`at` to ``start - 1`` for a
+    stage that sets ``beta_*``, so the stage's schedule is a new run's; 0 = the run's start, as in
+    the paper)"""
     extra: dict = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self):
         object.__setattr__(self, "team_sizes", tuple(self.team_sizes))
-        checks = {
-            "task": self.task in ("triangulation", "line", "circle"),
+        object.__setattr__(
+            self, "stages", tuple(self.stages) if isinstance(self.stages, list) else self.stages
+        )
+        bad = [k for k, ok in self._checks().items() if not ok]
+        if bad:
+            raise ValueError("impossible value for " + ", ".join(self._named(k) for k in bad))
+        check_impairment_ranges(self.impairments, self.bf16, self.max_episode_s)
+        self._check_stages()
+
+    def _checks(self) -> dict[str, bool]:
+        """Every key's own check (True = a possible value)."""
+        task = TASKS.get(self.task)
+        return {
+            "task": task is not None,
             "num_robots": self.num_robots >= 2,
             "team_sizes": all(
                 isinstance(n, int) and not isinstance(n, bool) and 2 <= n <= MAX_TEAM_SIZE
                 for n in self.team_sizes
             )
-            and (not self.team_sizes or self.task == "triangulation"),
+            and (not self.team_sizes or (task is not None and task.team_size is None)),
             "batch_by_team_size": not self.batch_by_team_size or bool(self.team_sizes),
             "episodes": self.episodes >= 1,
             "max_episode_s": self.max_episode_s > 0,
@@ -166,6 +214,7 @@ class TrainConfig:
             "beta_every": self.beta_every >= 1,
             "lr": self.lr > 0,
             "batch_size": self.batch_size >= 1,
+            "relative_loss_floor": self.relative_loss_floor >= 0,
             "updates_per_episode": self.updates_per_episode >= 0,
             "threads": self.threads >= 1,
             "eval_every": self.eval_every >= 0,
@@ -178,10 +227,11 @@ class TrainConfig:
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),
             "map_frame": self.map_frame in MAP_FRAMES,
-            "expert": self.expert == "paper"
-            or (self.expert in TRIANGULATION_EXPERTS and self.task == "triangulation"),
+            "expert": self.expert in (task.teachers if task is not None else ("paper",)),
             "hidden_start_share": 0.0 <= self.hidden_start_share <= 1.0
-            and (self.hidden_start_share == 0.0 or self.task != "triangulation"),
+            and (
+                self.hidden_start_share == 0.0 or (task is not None and task.team_size is not None)
+            ),
             "blind_start_share": 0.0 <= self.blind_start_share
             and self.hidden_start_share + self.blind_start_share <= 1.0,
             "gnn_hops": 0 <= self.gnn_hops <= 4,
@@ -197,12 +247,105 @@ class TrainConfig:
             <= sum(_is_range(v) for v in self.impairments.values()),
             "clean_episode_share": 0.0 <= self.clean_episode_share <= 1.0,
         }
-        bad = [k for k, ok in checks.items() if not ok]
-        if bad:
+
+    def _named(self, key: str) -> str:
+        """``key=value`` of a refused key, with the values it may take where they are few."""
+        choices = {
+            "task": ("triangulation", "line", "circle"),
+            "landmark_body": ("robot", "beacon"),
+            "map_frame": MAP_FRAMES,
+            "expert": TRIANGULATION_EXPERTS,
+            "gnn_aggregation": AGGREGATIONS,
+        }
+        one_of = f" (one of {', '.join(map(str, choices[key]))})" if key in choices else ""
+        return f"{key}={getattr(self, key)!r}{one_of}"
+
+    def _check_stages(self) -> None:
+        """``ValueError`` naming the stage and the key for a stage list that is empty, out of
+        order, names a key no stage may change, or gives a value the config refuses."""
+        if not self.stages:
+            return
+        if not isinstance(self.stages, tuple) or not all(isinstance(s, dict) for s in self.stages):
+            raise ValueError("stages: expected a list of tables ([[stages]] in TOML)")
+        last = 1
+        for k, stage in enumerate(self.stages, 1):
+            start = stage.get("start")
+            if not isinstance(start, int) or isinstance(start, bool):
+                raise ValueError(f"stage {k}: needs start = <its first episode>, got {start!r}")
+            if not last < start <= self.episodes:
+                raise ValueError(
+                    f"stage {k}: start = {start} must lie after the previous stage's start "
+                    f"({last}) and at most episodes = {self.episodes}"
+                )
+            last = start
+            bad = sorted(set(stage) - {"start"} - set(STAGE_KEYS) - set(STAGE_ONLY_KEYS))
+            if bad:
+                raise ValueError(
+                    f"stage {k}: key(s) {', '.join(bad)} cannot change within a run; "
+                    f"a stage may set: start, {', '.join(STAGE_KEYS + STAGE_ONLY_KEYS)}"
+                )
+            self._check_new_data_set(k, stage)
+            if "team_sizes" in stage and not self.team_sizes:
+                raise ValueError(
+                    f"stage {k}: team_sizes needs team_sizes in the run's own settings too "
+                    "(the data set is then kept per team size)"
+                )
+        for k in range(1, len(self.stages) + 1):
+            try:
+                self.at(self.stages[k - 1]["start"])
+            except ValueError as exc:
+                raise ValueError(
+                    f"stage {k} (start = {self.stages[k - 1]['start']}): {exc}"
+                ) from None
+
+    def _check_new_data_set(self, k: int, stage: dict) -> None:
+        """``ValueError`` for a stage's ``new_data_set`` that is no bool, that would drop
+        ``prior_data``, or that starts inside a round of ``episodes_per_round`` episodes."""
+        if "new_data_set" not in stage:
+            return
+        if not isinstance(stage["new_data_set"], bool):
+            raise ValueError(f"stage {k}: new_data_set must be true or false")
+        if stage["new_data_set"] and self.prior_data:
+            raise ValueError(f"stage {k}: new_data_set cannot be combined with prior_data")
+        if stage["new_data_set"] and (stage["start"] - 1) % self.episodes_per_round:
             raise ValueError(
-                f"impossible value for {', '.join(f'{k}={getattr(self, k)!r}' for k in bad)}"
+                f"stage {k}: new_data_set at start = {stage['start']} must begin a round of "
+                f"episodes_per_round = {self.episodes_per_round} episodes"
             )
-        check_impairment_ranges(self.impairments, self.bf16, self.max_episode_s)
+
+    def data_set_start(self, episode: int) -> int:
+        """The first episode of the data set that episode ``episode`` adds to and draws from:
+        1, or the start of the last stage by then with ``new_data_set = true``."""
+        first = 1
+        for stage in self.stages:
+            if stage["start"] <= episode and stage.get("new_data_set"):
+                first = stage["start"]
+        return first
+
+    def at(self, episode: int) -> TrainConfig:
+        """The settings of DAgger episode ``episode``: this config with the ``stages`` that
+        have started by then applied in order (itself when it has no stages)."""
+        if not self.stages:
+            return self
+        values = {}
+        for stage in self.stages:
+            if stage["start"] > episode:
+                break
+            values.update(
+                {k: v for k, v in stage.items() if k != "start" and k not in STAGE_ONLY_KEYS}
+            )
+            if any(k.startswith("beta_") for k in stage):
+                values["beta_origin"] = stage["start"] - 1  # its first episode is β's episode 1
+        if not values:
+            return replace(self, stages=())
+        return replace(self, stages=(), **values)
+
+    def all_team_sizes(self) -> tuple[int, ...]:
+        """Every team size some stage draws (the run's data set holds one part per size)."""
+        sizes = list(self.team_sizes)
+        for stage in self.stages:
+            sizes += [n for n in stage.get("team_sizes", ()) if n not in sizes]
+        return tuple(sizes)
 
     def episode_num_robots(self, episode: int) -> int:
         """The team size of DAgger episode ``episode``: ``num_robots``, or with ``team_sizes`` one
@@ -243,7 +386,9 @@ class TrainConfig:
 
     def beta(self, episode: int) -> float:
         """Probability of following the expert in episode ``episode`` (1-based), paper sec. 4.4."""
-        return self.beta_start * self.beta_decay ** (episode // self.beta_every)
+        return self.beta_start * self.beta_decay ** (
+            (episode - self.beta_origin) // self.beta_every
+        )
 
     def prior_data_dirs(self) -> list[str]:
         """The ``prior_data`` folders, in order."""
@@ -253,6 +398,9 @@ class TrainConfig:
         d = asdict(self)
         d.pop("extra")
         d["team_sizes"] = list(self.team_sizes)
+        d["stages"] = [
+            {k: list(v) if k == "team_sizes" else v for k, v in s.items()} for s in self.stages
+        ]
         return d
 
     @classmethod
@@ -326,15 +474,15 @@ def parse_team_sizes(name: str, value) -> tuple[int, ...]:
     """``[4, 5, 12]``, ``"4,5,12"`` or the inclusive range ``"4-12"`` → a tuple of team sizes;
     an empty list, a reversed range or anything else → ``ValueError`` naming ``name``."""
     if isinstance(value, str):
-        text = value.strip().strip("[]").replace(" ", "")
-        lo, dash, hi = text.partition("-")
+        text = value.strip().strip("[]").strip()
+        lo, dash, hi = text.replace(" ", "").partition("-")
         try:
             if dash:
                 if int(hi) < int(lo):
                     raise ValueError
                 value = list(range(int(lo), int(hi) + 1))
             else:
-                value = [int(v) for v in text.split(",") if v]
+                value = [int(v) for v in text.replace(",", " ").split()]  # "4,6" or "4 6"
         except ValueError:
             raise ValueError(
                 f"config key {name!r}: expected a list of team sizes or a range like '4-12', "
@@ -357,6 +505,8 @@ def parse_team_sizes(name: str, value) -> tuple[int, ...]:
 
 
 def _coerce(name: str, value, typ):
+    if name == "stages":
+        return _coerce_stages(value)
     if name == "team_sizes":
         return parse_team_sizes(name, value)
     if name == "impairments":
@@ -403,10 +553,39 @@ def make_config(values: dict) -> TrainConfig:
     return TrainConfig(**{k: _coerce(k, v, hints[k]) for k, v in values.items()})
 
 
+def _coerce_stages(value) -> tuple[dict, ...]:
+    """TOML ``[[stages]]`` → a tuple of stage dicts with their values typed as the fields'."""
+    if isinstance(value, str):
+        raise ValueError("config key 'stages': set stages in the TOML file ([[stages]]), not --set")
+    if not isinstance(value, (list, tuple)) or not value:
+        raise ValueError(
+            "config key 'stages': expected a non-empty list of tables ([[stages]] with start = "
+            f"<first episode> and the keys it changes), got {value!r}"
+        )
+    hints = get_type_hints(TrainConfig)
+    out = []
+    for k, stage in enumerate(value, 1):
+        if not isinstance(stage, dict):
+            raise ValueError(f"stage {k}: expected a table, got {stage!r}")
+        typed = {}
+        for key, v in stage.items():
+            if key == "start" or key not in hints:
+                typed[key] = v  # checked, with the stage named, by TrainConfig
+                continue
+            try:
+                typed[key] = _coerce(key, v, hints[key])
+            except ValueError as exc:
+                raise ValueError(f"stage {k}: {exc}") from None
+        out.append(typed)
+    return tuple(out)
+
+
 def load_config(path: str | Path, overrides: list[str] | None = None) -> TrainConfig:
-    """Read a TOML file (flat keys) and apply ``key=value`` overrides."""
-    with open(path, "rb") as fh:
-        values = tomllib.load(fh)
+    """Read a TOML recipe (flat keys, ``extends`` resolved by :func:`~bulletform.recipes.read_recipe`,
+    ``[[stages]]``) and apply ``key=value`` overrides."""
+    from bulletform.recipes import read_recipe
+
+    values = read_recipe(path)
     for item in overrides or []:
         if "=" not in item:
             raise ValueError(f"--set expects key=value, got {item!r}")

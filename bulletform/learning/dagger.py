@@ -34,7 +34,6 @@ from bulletform.learning.dataset import (
     describe_priors,
 )
 from bulletform.policy.checkpoint import (
-    Policy,
     atomic_torch_save,
     load_policy,
     policy_fingerprint,
@@ -42,7 +41,9 @@ from bulletform.policy.checkpoint import (
     save_policy,
 )
 from bulletform.policy.model import FormationPolicy, PolicyConfig
+from bulletform.policy.runtime import Policy
 from bulletform.policy.sparse_blocks import SparseTrainingForward
+from bulletform.tasks import task_class
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
@@ -70,6 +71,17 @@ def mirrored(maps: np.ndarray, act: np.ndarray, flip: np.ndarray):
     maps[flip] = maps[flip][..., ::-1]
     act[flip] = act[flip][..., ::-1]
     return maps, act
+
+
+def action_loss(pred: torch.Tensor, target: torch.Tensor, floor: float = 0.0) -> torch.Tensor:
+    """Eq. (4) up to the constant 1/2: the MSE of ``pred`` against the labels ``target (B, 2)``;
+    with ``floor`` > 0 each row's squared error weighed by 1 / (|u*|² + floor²), the weights
+    scaled to mean 1 (``TrainConfig.relative_loss_floor``)."""
+    if floor <= 0:
+        return F.mse_loss(pred, target)
+    w = 1.0 / (target.pow(2).sum(dim=1) + floor**2)
+    w = w / w.mean()
+    return (w[:, None] * (pred - target).pow(2)).mean()
 
 
 class _StopFlag:
@@ -121,10 +133,8 @@ class DaggerTrainer:
             (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
             if init is not None:
                 (self.run_dir / INIT_POLICY).write_text(json.dumps(init, indent=2))
-        if config.team_sizes:  # one data set per size; prior_data is refused by the config
-            self.data = MixedTeamDataset(self.run_dir / "dataset", config.team_sizes)
-        else:
-            self.data = TeamDataset(self.run_dir / "dataset", self.n, self.env.landmark_mask)
+        self._data_start = config.data_set_start(max(self.episode, 1))
+        self.data = self._open_data(self._data_start)
         if resume:
             self.data.truncate(self._resume_count)
             path = self.run_dir / PRIOR_DATA
@@ -137,6 +147,28 @@ class DaggerTrainer:
         if not resume:
             rows = "\n".join(f"|{k}|{v}|" for k, v in config.to_dict().items())
             self.writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")
+
+    def _open_data(self, first_episode: int):
+        """The data set that starts at episode ``first_episode``: ``dataset/`` for the run's
+        first, ``dataset-ep<e>/`` for a stage with ``new_data_set`` (one part per team size with
+        ``team_sizes``; prior_data is refused by the config)."""
+        name = "dataset" if first_episode == 1 else f"dataset-ep{first_episode:04d}"
+        if self.cfg.team_sizes:
+            return MixedTeamDataset(self.run_dir / name, self.cfg.all_team_sizes())
+        return TeamDataset(self.run_dir / name, self.n, self.env.landmark_mask)
+
+    def _next_data_set(self, episode: int) -> None:
+        """Before episode ``episode``: an empty data set if a stage with ``new_data_set``
+        starts there (emptied, if a killed run had begun to fill it); the last one is kept."""
+        first = self.cfg.data_set_start(episode)
+        if first == self._data_start:
+            return
+        self.data.flush()
+        self.data.close()
+        self.data = self._open_data(first)
+        self.data.truncate(0)
+        self.D = self.data if self.cfg.team_sizes else AggregateDataset([], self.data)
+        self._data_start = first
 
     def _init_weights(self, name_or_path: str) -> dict:
         """Warm start: copy the weights of a policy file or shipped name; returns its provenance."""
@@ -237,7 +269,7 @@ class DaggerTrainer:
 
         return {
             "task": self.cfg.task,
-            "trained_num_robots": list(self.cfg.team_sizes) or self.n,
+            "trained_num_robots": list(self.cfg.all_team_sizes()) or self.n,
             "episodes": self.episode,
             "train_config": self.cfg.to_dict(),
             "code_version": __version__,
@@ -286,13 +318,19 @@ class DaggerTrainer:
             out.append((stats, rng))
         return out
 
-    def _draw_batch(self, rng: np.random.Generator, records_of: dict | None = None):
+    def _draw_batch(
+        self,
+        rng: np.random.Generator,
+        records_of: dict | None = None,
+        cfg: TrainConfig | None = None,
+    ):
         """One mini-batch's teams, mirrored as ``mirror_augment`` draws, and their mobile masks:
         ``ceil(B / mobile robots)`` records of a single-size run, or for ``team_sizes`` records
         drawn until they hold B mobile robots (:func:`~bulletform.learning.batch.draw_records`),
         or with ``batch_by_team_size`` records of one drawn size
-        (:func:`~bulletform.learning.batch.draw_one_size`; ``records_of``: D's records per size)."""
-        cfg = self.cfg
+        (:func:`~bulletform.learning.batch.draw_one_size`; ``records_of``: D's records per size;
+        ``cfg``: the settings of the episode's stage, default the run's)."""
+        cfg = cfg or self.cfg
         if cfg.batch_by_team_size:
             idx = draw_one_size(rng, cfg.team_sizes, records_of, cfg.batch_size)
         elif cfg.team_sizes:
@@ -307,18 +345,22 @@ class DaggerTrainer:
         masks = [np.ones(len(r[0]), bool) if cfg.team_sizes else self.mobile for r in records]
         return records, masks
 
-    def update(self, rng: np.random.Generator) -> float:
-        cfg = self.cfg
+    def update(self, rng: np.random.Generator, episode: int | None = None) -> float:
+        """Episode ``episode``'s gradient steps (default: the next episode), with its stage's
+        settings: learning rate, batch size, updates and team sizes."""
+        cfg = self.cfg.at(self.episode + 1 if episode is None else episode)
+        for group in self.optim.param_groups:
+            group["lr"] = cfg.lr
         self.model.train()
         losses = []
         records_of = self.D.records_of() if cfg.batch_by_team_size else None  # D is fixed here
         for _ in range(cfg.updates_per_episode):
-            batch = team_batch(*self._draw_batch(rng, records_of))
+            batch = team_batch(*self._draw_batch(rng, records_of, cfg))
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
                 pred = self.train_forward(batch.maps, batch.edge_index)
-            loss = F.mse_loss(
-                pred.float()[batch.mobile], batch.target[batch.mobile]
-            )  # eq. (4) up to the constant 1/2
+            loss = action_loss(
+                pred.float()[batch.mobile], batch.target[batch.mobile], cfg.relative_loss_floor
+            )
             self.optim.zero_grad(set_to_none=True)
             loss.backward()
             self.optim.step()
@@ -330,7 +372,8 @@ class DaggerTrainer:
         policy = Policy(  # the fused fp32 path that `evaluate` runs (a copy: training goes on)
             self.model.eval(), {"task": cfg.task, "env_kwargs": self.env_kwargs}, fast=True
         )
-        sizes = [self.n] + ([cfg.eval_other_num_robots] if cfg.task == "triangulation" else [])
+        any_size = task_class(cfg.task).team_size is None
+        sizes = [self.n] + ([cfg.eval_other_num_robots] if any_size else [])
         modes = {"": 0.0}  # tag prefix -> hand-over time (0: the policy drives from the start)
         if cfg.eval_handover_s > 0:
             modes["hold_"] = cfg.eval_handover_s
@@ -342,7 +385,7 @@ class DaggerTrainer:
                     run_trial(
                         cfg.task,
                         policy,
-                        n if cfg.task == "triangulation" else None,
+                        n if any_size else None,
                         seed=10_000_000 + s,
                         duration_s=cfg.eval_duration_s,
                         env_kwargs=self.env_kwargs,
@@ -419,6 +462,7 @@ class DaggerTrainer:
             while self.episode < cfg.episodes and not stop.set:
                 first = self.episode + 1
                 episodes = list(range(first, min(first + cfg.episodes_per_round, cfg.episodes + 1)))
+                self._next_data_set(first)
                 tc = time.time()
                 if cfg.episodes_per_round == 1 and not cfg.workers:  # Algorithm 1 as written
                     rng = np.random.default_rng([cfg.seed, first])
@@ -431,7 +475,7 @@ class DaggerTrainer:
                 for e, (stats, rng) in zip(episodes, done, strict=True):
                     torch.manual_seed(episode_seed(cfg.seed, e))
                     tu = time.time()
-                    loss = self.update(rng) if self.D.count else float("nan")
+                    loss = self.update(rng, e) if self.D.count else float("nan")
                     update_s = time.time() - tu
                     self.episode = e
                     self._log(e, stats, loss, collect_s, update_s, round_samples, len(episodes))

@@ -1,6 +1,6 @@
-"""``python -m bulletform.learning.ship --run-dir runs/X --name triangulation``: ship a trained policy.
+"""Ship a trained policy (``bulletform ship --run-dir runs/X --name triangulation``, :mod:`bulletform.cli.ship`).
 
-Copies the run's ``policy.pt`` into ``bulletform/policy/weights/<name>.pt`` and writes
+:func:`ship` copies the run's ``policy.pt`` into ``bulletform/policy/weights/<name>.pt`` and writes
 ``<name>.train.json`` beside it: config, episodes, wall time, data-set size, final loss and the
 run's in-training evaluations. Refuses a policy trained for another task.
 
@@ -12,7 +12,6 @@ given. ``<name>.train.json`` then holds ``{"ensemble": ..., "members": [summary,
 
 from __future__ import annotations
 
-import argparse
 import json
 import shutil
 from pathlib import Path
@@ -64,43 +63,33 @@ def run_summary(run: Path) -> dict:
     }
 
 
-def _sources(args) -> list[tuple[str, dict, list[dict]]]:
+def _sources(run_dirs: list, members: list) -> list[tuple[str, dict, list[dict]]]:
     """``(label, policy dict, [training summary per network])`` for every source, in member order."""
     out = []
-    for name in args.member:
+    for name in members:
         path = resolve(name)
         summary_path = path.with_name(path.stem + ".train.json")
         if not summary_path.is_file():
             raise SystemExit(f"error: --member {name}: no training summary {summary_path}")
         summary = json.loads(summary_path.read_text())
         out.append((str(name), read_checkpoint(path), summary.get("members", [summary])))
-    for run in map(Path, args.run_dir):
+    for run in map(Path, run_dirs):
         out.append((str(run), read_checkpoint(run / "policy.pt"), [run_summary(run)]))
     return out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m bulletform.learning.ship",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    ap.add_argument("--run-dir", action="append", default=[], help="training run (repeatable)")
-    ap.add_argument(
-        "--member",
-        action="append",
-        default=[],
-        help="shipped name or policy file with its .train.json beside it (repeatable; ensembles)",
-    )
-    ap.add_argument("--name", required=True, choices=SHIPPED)
-    args = ap.parse_args(argv)
-    if not args.run_dir and not args.member:
-        ap.error("give at least one --run-dir or --member")
-    sources = _sources(args)  # read everything before anything is written
+def ship(name: str, run_dirs: list | tuple = (), members: list | tuple = ()) -> Path:
+    """Ship ``run_dirs`` (training runs) and ``members`` (shipped names or policy files) as
+    ``name``: one source is copied as it is, several become an ensemble. Returns the file."""
+    if name not in SHIPPED:
+        raise SystemExit(f"error: no shipped name {name!r}; names: {', '.join(SHIPPED)}")
+    if not run_dirs and not members:
+        raise SystemExit("error: give at least one --run-dir or --member")
+    sources = _sources(run_dirs, members)  # read everything before anything is written
     for label, data, _ in sources:
         task = data.get("metadata", {}).get("task")
-        if task != SHIPPED[args.name]:
-            raise SystemExit(f"error: {label} was trained for {task!r}, not {SHIPPED[args.name]!r}")
+        if task != SHIPPED[name]:
+            raise SystemExit(f"error: {label} was trained for {task!r}, not {SHIPPED[name]!r}")
     env_kwargs = {  # the default landmark body is written out, so {} and the default agree
         json.dumps(
             {"landmark_body": "robot", **(d.get("metadata", {}).get("env_kwargs") or {})},
@@ -111,10 +100,10 @@ def main(argv=None) -> int:
     if len(env_kwargs) > 1:
         raise SystemExit(f"error: the sources were trained in different environments: {env_kwargs}")
     WEIGHTS_DIR.mkdir(parents=True, exist_ok=True)
-    target = WEIGHTS_DIR / f"{args.name}.pt"
+    target = WEIGHTS_DIR / f"{name}.pt"
     summaries = [s for _, _, ss in sources for s in ss]
     if len(sources) == 1:  # one file: copied as it is, with its summary
-        source = Path(args.run_dir[0]) / "policy.pt" if args.run_dir else resolve(args.member[0])
+        source = Path(run_dirs[0]) / "policy.pt" if run_dirs else resolve(members[0])
         if source.resolve() != target.resolve():
             shutil.copyfile(source, target)
         ensemble = sources[0][1].get("metadata", {}).get("ensemble")  # a shipped ensemble's text
@@ -122,17 +111,13 @@ def main(argv=None) -> int:
     else:
         members = [m for _, d, _ in sources for m in d.get("members", [d])]  # networks, in order
         metadata = {
-            "task": SHIPPED[args.name],
+            "task": SHIPPED[name],
             "env_kwargs": json.loads(env_kwargs.pop()),
             "ensemble": f"mean of the actions of {len(members)} networks",
             "sources": [label for label, _, _ in sources],
         }
         save_ensemble(target, members, metadata)
         info = {"ensemble": metadata["ensemble"], "members": summaries}
-    (WEIGHTS_DIR / f"{args.name}.train.json").write_text(json.dumps(info, indent=1))
+    (WEIGHTS_DIR / f"{name}.train.json").write_text(json.dumps(info, indent=1))
     print(f"shipped {', '.join(label for label, _, _ in sources)} as {target}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+    return target

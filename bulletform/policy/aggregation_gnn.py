@@ -63,6 +63,12 @@ class AggregationGNN(MessagePassing):
         z = [x]
         for _ in range(self.k):
             z.append(self.propagate(edge_index, x=z[-1]))
+        return self.combine(z)
+
+    def combine(self, z: list[Tensor]) -> Tensor:
+        """The filter bank and activation on a robot's (or a batch's) shifted features
+        ``[x, Sx, ..., S^k x]``, each ``(..., F)``: ``σ(h^T z)``. Every inference path (batched,
+        decentralised, held messages) ends here."""
         return self.activation(self.lin(torch.cat(z, dim=-1)))
 
     def message(self, x_j: Tensor) -> Tensor:

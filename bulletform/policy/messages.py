@@ -1,5 +1,5 @@
 """The policy under impaired communication: each robot aggregates the latest message it holds
-from each Gabriel neighbour, however old (``info["message_age"]``, :class:`~bulletform.impairments.Channel`).
+from each Gabriel neighbour, however old (``obs["message_age"]``, :class:`~bulletform.impairments.Channel`).
 
 With every age 0 and every link delivered this is the one-hop aggregation GNN exactly (eq. 5).
 Two implementations that must agree: :func:`aggregate_held` (one gather and scatter for the

@@ -89,6 +89,6 @@ class FormationPolicy(nn.Module):
                 z[i].append(current[i])
         actions = []
         for i in range(n):
-            y = self.gnn.activation(self.gnn.lin(torch.cat(z[i])))
+            y = self.gnn.combine(z[i])
             actions.append(self.head(y))
         return torch.stack(actions).numpy().astype(np.float32)

@@ -65,7 +65,7 @@ class DrawAhead:
 
     def __call__(self, rng: np.random.Generator, *args):
         pending, self._pending = self._pending, None
-        if self._started(pending, rng, args):
+        if pending is not None and self._started(pending, rng, args):
             _, _, _, copy, future = pending
             result = future.result()
             rng.bit_generator.state = copy.bit_generator.state

@@ -25,11 +25,29 @@ import numpy as np
 import pybullet as p
 
 from bulletform.constants import FOOTPRINT_RADIUS_M, LIDAR_HEIGHT_M, ROBOT_TOP_M
+from bulletform.impairments import spurious_maps
 from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, cell_indices, occupancy_maps
 from bulletform.sim.culling_kernel import candidate_links, leave_links, shape_table
 from bulletform.sim.draw_ahead import DrawAhead
 
 MAX_RAYS_PER_BATCH = 16383  # rayTestBatch loses/mangles results at 16384
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One sweep of every robot's LIDAR: its returns, from which each robot's map is made."""
+
+    points: np.ndarray
+    """``(M, 3)`` m, each return in its owner's body frame (x forward, y left, z up from the ground)"""
+    owner: np.ndarray
+    """``(M,)`` the robot whose LIDAR made each return"""
+    num_robots: int
+
+    def maps(self) -> np.ndarray:
+        """``uint8 (N, 100, 100)``: each robot's occupancy map o_i(t) from its own returns (0.1 m cells)."""
+        return occupancy_maps(
+            self.points[:, :2], self.owner, self.num_robots, MAP_SIZE, RESOLUTION_M
+        )
 
 
 @dataclass(frozen=True)
@@ -147,6 +165,41 @@ def clear_of_links(end_m: np.ndarray, links) -> np.ndarray:
     return end
 
 
+def _box_tables(boxes: BodyBoxes, n: int, parts: int):
+    """The kernel's box arrays, one row per robot: body box ``lo``, ``hi`` ``(n, 3)`` and link
+    boxes ``part_lo``, ``part_hi`` ``(n, parts, 3)`` (contiguous; shared boxes broadcast)."""
+
+    def per_robot(a, shape):
+        return np.ascontiguousarray(np.broadcast_to(a, shape))
+
+    if parts == 0:
+        part_lo = part_hi = np.zeros((n, 0, 3))
+    else:
+        part_lo = per_robot(boxes.part_lo, (n, parts, 3))
+        part_hi = per_robot(boxes.part_hi, (n, parts, 3))
+    return per_robot(boxes.lo, (n, 3)), per_robot(boxes.hi, (n, 3)), part_lo, part_hi
+
+
+def _one_per_cell(one_cell, owner, ilo, jlo) -> np.ndarray:
+    """Indices of one ray per (robot, map cell) among the rays with ``one_cell`` set (the first
+    in order): the representatives cast to check a cell known before casting."""
+    cell_key = (owner * MAP_SIZE + ilo) * MAP_SIZE + jlo
+    rep = np.unique(np.where(one_cell, cell_key, -1), return_index=True)[1]
+    return rep[one_cell[rep]]
+
+
+def _not_all_marked(maps, owner, ilo, ihi, jlo, jhi) -> np.ndarray:
+    """Per segment, whether its cell box ``[ilo, ihi] x [jlo, jhi]`` (at most 2 x 2 cells, else
+    True) has an in-map cell not yet marked in its robot's map ``maps[owner]``: a segment over
+    several cells is redundant only when all of them are marked."""
+    need = (ihi - ilo > 1) | (jhi - jlo > 1)
+    for ci, cj in ((ilo, jlo), (ilo, jhi), (ihi, jlo), (ihi, jhi)):
+        inside = (ci >= 0) & (ci < MAP_SIZE) & (cj >= 0) & (cj < MAP_SIZE)
+        marked = maps[owner, ci.clip(0, MAP_SIZE - 1), cj.clip(0, MAP_SIZE - 1)] == 1
+        need |= inside & ~marked
+    return need
+
+
 class Lidar:
     """Scans all robots of a :class:`~bulletform.sim.world.World` at once and builds occupancy maps."""
 
@@ -258,50 +311,66 @@ class Lidar:
         ray-vs-convex result moves by up to centimetres when the start moves, but by < 1e-12 m
         when only the end does, as long as it does not end inside a link (:func:`clear_of_links`).
         """
-        c = self.config
         n = len(positions)
-        if not c.culling:
-            owner = np.repeat(np.arange(n), self.rays_per_scan)
-            ray = np.tile(np.arange(self.rays_per_scan), n)
-            start = self._start[ray]
-            none = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
-            return owner, ray, start, self._end[ray], start, np.full(len(ray), np.inf), none
+        if not self.config.culling:
+            return self._full_scan_segments(n)
         if boxes is None:
             boxes = BodyBoxes.cylinders(positions, self.body_radius_m, self.body_top_m)
         ii, jj, ring_lo, n_rings, az_lo, n_az = self._pair_rectangles(positions, headings, boxes)
-        # per pair: observer body frame -> target box frame, and the sensor origin in the box frame
-        ch, sh = np.cos(headings[ii]), np.sin(headings[ii])
-        rz = np.zeros((len(ii), 3, 3))
-        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = ch, -sh, sh, ch, 1.0
-        rot_t = boxes.rotations[jj].transpose(0, 2, 1)
-        origin = np.column_stack([positions[ii], np.full(len(ii), c.height_m)])
-        ol = np.einsum("kab,kb->ka", rot_t, origin - boxes.centres[jj])
-        per_robot = lambda a, shape: np.ascontiguousarray(np.broadcast_to(a, shape))  # noqa: E731
+        to_box, ol = self._pair_frames(positions, headings, boxes, ii, jj)
         parts = 0 if boxes.part_lo is None else boxes.part_lo.shape[-2]
-        part_lo = np.zeros((n, 0, 3)) if parts == 0 else per_robot(boxes.part_lo, (n, parts, 3))
-        part_hi = np.zeros((n, 0, 3)) if parts == 0 else per_robot(boxes.part_hi, (n, parts, 3))
-        count, key, entry, end, sure_m, n_stretch, stretch_of, t_in, t_out = candidate_links(
+        count, key, entry, end, sure_m, n_stretch, stretch_of, t_in, t_out = candidate_links(  # type: ignore[call-arg]  # a numba kernel: its stub takes no arguments
             ii,
             jj,
             ring_lo,
             n_rings,
             az_lo,
             n_az,
-            np.ascontiguousarray(rot_t @ rz),
-            np.ascontiguousarray(ol),
+            to_box,
+            ol,
             self._dir_body,
             self._start,
             self._ground_end,
             self.n_azimuth,
-            per_robot(boxes.lo, (n, 3)),
-            per_robot(boxes.hi, (n, 3)),
-            part_lo,
-            part_hi,
+            *_box_tables(boxes, n, parts),
             *shape_table(boxes.outer, parts),
             *shape_table(boxes.inner if sure else None, parts),
             sure,
         )
-        # one segment per (observer, ray): the first entry and last exit over its targets
+        return self._one_segment_per_ray(
+            count,
+            key,
+            entry,
+            end,
+            sure_m,
+            stretch_of[:n_stretch],
+            t_in[:n_stretch],
+            t_out[:n_stretch],
+        )
+
+    def _full_scan_segments(self, n: int):
+        """:meth:`segments_with_bounds` with culling off: every ray of every robot, whole."""
+        owner = np.repeat(np.arange(n), self.rays_per_scan)
+        ray = np.tile(np.arange(self.rays_per_scan), n)
+        start = self._start[ray]
+        none = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+        return owner, ray, start, self._end[ray], start, np.full(len(ray), np.inf), none
+
+    def _pair_frames(self, positions, headings, boxes: BodyBoxes, ii, jj):
+        """Per (observer ``ii``, target ``jj``) pair: the rotation from the observer's body frame
+        to the target box's frame ``(P, 3, 3)``, and the sensor origin in the box frame ``(P, 3)`` m."""
+        ch, sh = np.cos(headings[ii]), np.sin(headings[ii])
+        rz = np.zeros((len(ii), 3, 3))
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = ch, -sh, sh, ch, 1.0
+        rot_t = boxes.rotations[jj].transpose(0, 2, 1)
+        origin = np.column_stack([positions[ii], np.full(len(ii), self.config.height_m)])
+        ol = np.einsum("kab,kb->ka", rot_t, origin - boxes.centres[jj])
+        return np.ascontiguousarray(rot_t @ rz), np.ascontiguousarray(ol)
+
+    def _one_segment_per_ray(self, count, key, entry, end, sure_m, stretch_of, t_in, t_out):
+        """The kernel's ``count`` (observer, ray, target) candidates merged into one segment per
+        (observer, ray): the first entry and the last exit over its targets, and the link
+        stretches renumbered by segment; :meth:`segments_with_bounds`' return."""
         key, entry, end, sure_m = key[:count], entry[:count], end[:count], sure_m[:count]
         order = np.argsort(key, kind="stable")
         key, entry, end, sure_m = key[order], entry[order], end[order], sure_m[order]
@@ -315,7 +384,7 @@ class Lidar:
         )
         segment_of = np.empty(count, dtype=np.int64)
         segment_of[order] = np.cumsum(new) - 1
-        links = (segment_of[stretch_of[:n_stretch]], t_in[:n_stretch], t_out[:n_stretch])
+        links = (segment_of[stretch_of], t_in, t_out)
         key = key[first]
         ray = key % self.rays_per_scan
         return key // self.rays_per_scan, ray, self._start[ray], end, entry, sure_m, links
@@ -379,6 +448,15 @@ class Lidar:
             frac[a:b] = [r[2] for r in res]
         return ids, frac
 
+    def false_returns(self, rng: np.random.Generator, n: int, rate: float) -> np.ndarray:
+        """``uint8 (n, 100, 100)`` cells of spurious returns: each ray of each of ``n`` robots
+        returns, with probability ``rate``, a hit at a uniform range along it
+        (:func:`bulletform.impairments.spurious_maps`, ground filter as for real returns)."""
+        c = self.config
+        return spurious_maps(
+            rng, n, rate, self._dir_body, self._start, self._end, c.height_m, c.ground_filter_m
+        )
+
     def prefetch_draws(self, rng: np.random.Generator, n: int) -> None:
         """Start drawing the next scan's noise and dropout (for ``n`` robots, from ``rng``) in a
         worker thread, e.g. while the physics steps; the scan then uses them if ``rng`` has not
@@ -421,7 +499,22 @@ class Lidar:
         hit &= pts[:, 2] >= self.config.ground_filter_m
         return pts, hit
 
-    def scan(
+    def scan(self, world, rng: np.random.Generator) -> Scan:
+        """Every robot's returns in the pybullet ``world`` (a :class:`~bulletform.sim.world.World`:
+        its robots' poses, link boxes and ground), culled exactly; ``Scan.maps()`` makes the
+        maps. Noise and dropout are drawn from ``rng``."""
+        pos, head = world.poses()
+        pts, owner = self.returns(world.client, pos, head, rng, world.ground, world.body_boxes())
+        return Scan(pts, owner, len(pos))
+
+    def maps(self, world, rng: np.random.Generator, poses=None) -> np.ndarray:
+        """``uint8 (N, 100, 100)``: the maps ``scan(world, rng).maps()`` gives, by the fastest
+        exact path (:meth:`occupancy_maps`: rays whose cells are already marked are not cast);
+        ``poses``: ``world.poses()`` if the caller has just read them."""
+        pos, head = world.poses() if poses is None else poses
+        return self.occupancy_maps(world.client, pos, head, rng, world.ground, world.body_boxes())
+
+    def returns(
         self,
         client: int,
         positions: np.ndarray,
@@ -470,8 +563,32 @@ class Lidar:
         c = self.config
         if c.culling and c.skip_redundant and boxes is not None and boxes.inner is not None:
             return self._redundant_maps(client, positions, headings, rng, ground_id, boxes)
-        pts, owner = self.scan(client, positions, headings, rng, ground_id, boxes)
+        pts, owner = self.returns(client, positions, headings, rng, ground_id, boxes)
         return occupancy_maps(pts[:, :2], owner, n, MAP_SIZE, RESOLUTION_M)
+
+    def _cell_box(self, ray, near_m, far_m):
+        """The map cells ``ilo, ihi, jlo, jhi`` (inclusive, possibly outside the map) spanned by
+        each ray ``ray`` between ranges ``near_m`` and ``far_m`` in its robot's body frame."""
+        db = self._dir_body[ray, :2]
+        i0, j0, _ = cell_indices(db * near_m[:, None])
+        i1, j1, _ = cell_indices(db * far_m[:, None])
+        return np.minimum(i0, i1), np.maximum(i0, i1), np.minimum(j0, j1), np.maximum(j0, j1)
+
+    def _known_segments(self, positions, headings, boxes, noise, keep):
+        """The height-trimmed segments to consider casting, each with ``known`` (its first hit
+        is a robot at a range in ``[entry, hit_end]``, before noise) and its cast end (a known
+        ray ends where it leaves the links it is in at its hit); ``nz``: each one's range noise.
+        Returns ``owner, ray, start_m, cast_end_m, entry_m, known, hit_end_m, nz``."""
+        owner, ray, s0, s1, entry, sure, links = self.segments_with_bounds(
+            positions, headings, boxes
+        )
+        nz = None if noise is None else noise[owner, ray]
+        cast, end = self._kept(ray, s0, s1, entry, nz, None if keep is None else keep[owner, ray])
+        known = sure < end  # the first hit is a robot at [entry, sure], inside the segment
+        hit_end = np.minimum(sure, end)
+        cast_end = clear_of_links(hit_end, links)
+        nz = np.zeros(int(cast.sum())) if nz is None else nz[cast]
+        return tuple(a[cast] for a in (owner, ray, s0, cast_end, entry, known, hit_end)) + (nz,)
 
     def _redundant_maps(self, client, positions, headings, rng, ground_id, boxes):
         """Maps from the culled, height-trimmed segments, casting in two passes.
@@ -490,37 +607,17 @@ class Lidar:
         """
         n = len(positions)
         noise, keep = self._draws(rng, n)
-        owner, ray, s0, s1, entry, sure, links = self.segments_with_bounds(
-            positions, headings, boxes
+        owner, ray, s0, end, entry, known, hit_end, nz = self._known_segments(
+            positions, headings, boxes, noise, keep
         )
-        nz = None if noise is None else noise[owner, ray]
-        cast, end = self._kept(ray, s0, s1, entry, nz, None if keep is None else keep[owner, ray])
-        known = sure < end  # the first hit is a robot at [entry, sure], inside the segment
-        hit_end = np.minimum(sure, end)
-        # a known ray need not go past its hit: it ends where it leaves the links it is in there
-        cast_end = clear_of_links(hit_end, links)
-        owner, ray, s0, entry, known, hit_end, end = (
-            a[cast] for a in (owner, ray, s0, entry, known, hit_end, cast_end)
-        )
-        nz = np.zeros(len(ray)) if nz is None else nz[cast]
-        db = self._dir_body[ray, :2]
-        i0, j0, _ = cell_indices(db * (entry + nz)[:, None])
-        i1, j1, _ = cell_indices(db * (hit_end + nz)[:, None])
-        ilo, ihi, jlo, jhi = (
-            np.minimum(i0, i1),
-            np.maximum(i0, i1),
-            np.minimum(j0, j1),
-            np.maximum(j0, j1),
-        )
+        ilo, ihi, jlo, jhi = self._cell_box(ray, entry + nz, hit_end + nz)
         outside = (ihi < 0) | (ilo >= MAP_SIZE) | (jhi < 0) | (jlo >= MAP_SIZE)
         one_cell = known & (ilo == ihi) & (jlo == jhi) & ~outside
         spans = known & ~one_cell & ~outside
         maps = np.zeros((n, MAP_SIZE, MAP_SIZE), dtype=np.uint8)
         first = ~known
         if self.config.check_known:
-            cell_key = (owner * MAP_SIZE + ilo) * MAP_SIZE + jlo
-            rep = np.unique(np.where(one_cell, cell_key, -1), return_index=True)[1]
-            rep = rep[one_cell[rep]]  # one ray per (robot, cell)
+            rep = _one_per_cell(one_cell, owner, ilo, jlo)
             first[rep] = True
         else:
             rep = np.zeros(0, dtype=np.int64)
@@ -529,18 +626,8 @@ class Lidar:
         def cast_into(sel):
             sel = np.flatnonzero(sel)
             if len(sel):
-                pts, hit = self._returns(
-                    client,
-                    positions,
-                    headings,
-                    owner[sel],
-                    ray[sel],
-                    s0[sel],
-                    end[sel],
-                    noise,
-                    keep,
-                    ground_id,
-                )
+                args = (owner[sel], ray[sel], s0[sel], end[sel], noise, keep, ground_id)
+                pts, hit = self._returns(client, positions, headings, *args)
                 maps[:] |= occupancy_maps(pts[hit, :2], owner[sel][hit], n, MAP_SIZE, RESOLUTION_M)
             return len(sel)
 
@@ -552,13 +639,7 @@ class Lidar:
                 & ~first
                 & (maps[owner, ilo.clip(0, MAP_SIZE - 1), jlo.clip(0, MAP_SIZE - 1)] == 0)
             )
-        # a segment over several cells is redundant when all its in-map cells are marked
-        need = missed | (spans & ((ihi - ilo > 1) | (jhi - jlo > 1)))
-        for ci, cj in ((ilo, jlo), (ilo, jhi), (ihi, jlo), (ihi, jhi)):
-            inside = (ci >= 0) & (ci < MAP_SIZE) & (cj >= 0) & (cj < MAP_SIZE)
-            marked = maps[owner, ci.clip(0, MAP_SIZE - 1), cj.clip(0, MAP_SIZE - 1)] == 1
-            need |= spans & inside & ~marked
-        n2 = cast_into(need)
+        n2 = cast_into(missed | (spans & _not_all_marked(maps, owner, ilo, ihi, jlo, jhi)))
         self.last_counts = {
             "segments": int(len(ray)),
             "pass1": n1,

@@ -1,0 +1,285 @@
+"""Recipes as diffs (``extends``) and curricula inside one run (``[[stages]]``)."""
+
+import json
+
+import pytest
+import torch
+
+from bulletform.learning.config import STAGE_KEYS, load_config, make_config
+from bulletform.learning.dagger import DaggerTrainer
+from bulletform.recipes import read_recipe
+
+
+def write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_extends_takes_the_parents_keys_and_the_childs_win(tmp_path):
+    write(
+        tmp_path / "base.toml",
+        'task = "triangulation"\nepisodes = 10\nlr = 1e-3\n[impairments]\nray_dropout = 0.1\n',
+    )
+    (tmp_path / "sub").mkdir()
+    write(tmp_path / "sub" / "child.toml", 'extends = "../base.toml"\nepisodes = 20\n')
+    write(
+        tmp_path / "grand.toml",
+        'extends = "sub/child.toml"\nlr = 5e-5\n[impairments]\npacket_loss = 0.2\n',
+    )
+    values = read_recipe(tmp_path / "grand.toml")
+    # a table is replaced whole: the parent's ray_dropout is gone
+    assert values == {
+        "task": "triangulation",
+        "episodes": 20,
+        "lr": 5e-5,
+        "impairments": {"packet_loss": 0.2},
+    }
+    cfg = load_config(tmp_path / "grand.toml", ["seed=3"])
+    assert (cfg.episodes, cfg.lr, cfg.seed, cfg.impairments) == (20, 5e-5, 3, {"packet_loss": 0.2})
+
+
+def test_extends_a_missing_file_or_a_cycle_names_the_chain(tmp_path):
+    write(tmp_path / "a.toml", 'extends = "b.toml"\n')
+    write(tmp_path / "b.toml", 'extends = "gone.toml"\n')
+    with pytest.raises(
+        ValueError, match=r"no file .*gone.toml \(chain .*a.toml -> .*b.toml -> .*gone.toml"
+    ):
+        read_recipe(tmp_path / "a.toml")
+    write(tmp_path / "b.toml", 'extends = "c.toml"\n')
+    write(tmp_path / "c.toml", 'extends = "a.toml"\n')
+    with pytest.raises(ValueError, match=r"cycle .*a.toml -> .*b.toml -> .*c.toml -> .*a.toml"):
+        read_recipe(tmp_path / "a.toml")
+    with pytest.raises(FileNotFoundError):
+        read_recipe(tmp_path / "none.toml")
+
+
+STAGED = {
+    "episodes": 10,
+    "team_sizes": [5],
+    "lr": 1e-4,
+    "beta_start": 1.0,
+    "beta_every": 2,
+    "beta_decay": 0.5,
+    "stages": [
+        {"start": 4, "lr": 2e-5, "team_sizes": [4, 9]},
+        {"start": 7, "beta_start": 0.2, "early_stop_error": 0.0},
+    ],
+}
+
+
+def test_a_stage_changes_its_keys_from_its_start_on_and_builds_on_the_one_before():
+    cfg = make_config(STAGED)
+    assert cfg.at(3).lr == 1e-4 and cfg.at(3).team_sizes == (5,)
+    assert cfg.at(4).lr == 2e-5 and cfg.at(4).team_sizes == (4, 9)
+    late = cfg.at(9)
+    assert (late.lr, late.team_sizes, late.early_stop_error) == (2e-5, (4, 9), 0.0)
+    assert cfg.all_team_sizes() == (5, 4, 9)
+    # the paper's schedule up to the stage that sets beta_start, which restarts the decay there
+    assert [cfg.at(e).beta(e) for e in (1, 2, 3, 6)] == [1.0, 0.5, 0.5, 0.125]
+    # ... as a new run's: the stage's 2nd episode is its first decayed one (beta_every = 2)
+    assert [cfg.at(e).beta(e) for e in (7, 8, 9, 10)] == [0.2, 0.1, 0.1, 0.05]
+    new_run = make_config({"beta_start": 0.2, "beta_every": 2, "beta_decay": 0.5})
+    assert [new_run.beta(e) for e in (1, 2, 3, 4)] == [0.2, 0.1, 0.1, 0.05]
+    assert make_config({"episodes": 3}).at(2) == make_config({"episodes": 3})
+    # episodes drawn inside a stage draw from its sizes
+    assert {cfg.at(e).episode_num_robots(e) for e in range(4, 11)} <= {4, 9}
+
+
+@pytest.mark.parametrize(
+    "stages, message",
+    [
+        ([], r"stages.*non-empty list"),
+        ([{"lr": 1e-5}], r"stage 1: needs start"),
+        (
+            [{"start": 5}, {"start": 3}],
+            r"stage 2: start = 3 must lie after the previous stage's start \(5\)",
+        ),
+        ([{"start": 11}], r"stage 1: start = 11 .* at most episodes = 10"),
+        ([{"start": 4, "gnn_hops": 2}], r"stage 1: key\(s\) gnn_hops cannot change within a run"),
+        ([{"start": 4, "lrr": 2}], r"stage 1: key\(s\) lrr cannot change"),
+        ([{"start": 4, "lr": "fast"}], r"stage 1: config key 'lr': expected float"),
+        ([{"start": 4, "lr": -1.0}], r"stage 1 \(start = 4\): impossible value for lr=-1.0"),
+    ],
+)
+def test_bad_stage_lists_are_refused_naming_the_stage_and_the_key(stages, message):
+    with pytest.raises(ValueError, match=message):
+        make_config({"episodes": 10, "stages": stages})
+
+
+def test_stage_team_sizes_need_a_mixed_size_run():
+    with pytest.raises(ValueError, match="stage 1: team_sizes needs team_sizes"):
+        make_config({"episodes": 10, "stages": [{"start": 2, "team_sizes": [4]}]})
+
+
+def test_a_stage_may_start_a_new_data_set_and_change_the_teacher():
+    cfg = make_config(
+        {
+            "episodes": 12,
+            "stages": [
+                {"start": 4, "new_data_set": True, "expert": "lattice"},
+                {"start": 7, "lr": 1e-5},
+                {"start": 9, "new_data_set": True},
+            ],
+        }
+    )
+    assert [cfg.data_set_start(e) for e in (1, 3, 4, 8, 9, 12)] == [1, 1, 4, 4, 9, 9]
+    assert (cfg.at(3).expert, cfg.at(4).expert, cfg.at(12).expert) == ("paper",) + ("lattice",) * 2
+    assert not hasattr(cfg.at(9), "new_data_set") and cfg.at(9).lr == 1e-5
+    assert make_config({"episodes": 3}).data_set_start(3) == 1
+
+
+@pytest.mark.parametrize(
+    "values, message",
+    [
+        ({"stages": [{"start": 4, "new_data_set": "yes"}]}, r"stage 1: new_data_set must be true"),
+        (
+            {"prior_data": "runs/a/dataset", "stages": [{"start": 4, "new_data_set": True}]},
+            r"stage 1: new_data_set cannot be combined with prior_data",
+        ),
+        (
+            {"episodes_per_round": 2, "stages": [{"start": 4, "new_data_set": True}]},
+            r"stage 1: new_data_set at start = 4 must begin a round of episodes_per_round = 2",
+        ),
+        (
+            {"stages": [{"start": 4, "expert": "oracle"}]},
+            r"stage 1 \(start = 4\): impossible value for expert='oracle' \(one of",
+        ),
+    ],
+)
+def test_bad_new_data_sets_and_teachers_are_refused_naming_the_stage(values, message):
+    with pytest.raises(ValueError, match=message):
+        make_config({"episodes": 10, **values})
+
+
+def test_every_stage_key_is_a_config_field():
+    cfg = make_config({})
+    assert all(hasattr(cfg, k) for k in STAGE_KEYS)
+
+
+@pytest.mark.slow
+def test_a_staged_run_uses_each_stages_settings_and_resumes_identically(tmp_path):
+    recipe = write(
+        tmp_path / "staged.toml",
+        'extends = "' + str((__import__("pathlib").Path("train/smoke.toml")).resolve()) + '"\n'
+        "episodes = 4\nthreads = 1\nteam_sizes = [5]\n"
+        "[[stages]]\nstart = 3\nteam_sizes = [4]\nlr = 3e-5\nupdates_per_episode = 1\n"
+        '[[stages]]\nstart = 4\nnew_data_set = true\nexpert = "lattice"\n',
+    )
+    cfg = load_config(recipe)
+
+    class Killed(Exception):
+        pass
+
+    def killed_after(episodes):
+        def on_checkpoint(episode):
+            if episode == episodes:
+                raise Killed
+
+        return on_checkpoint
+
+    def train(run_dir, stop_after=None, resume=False):
+        t = DaggerTrainer(cfg, run_dir, resume=resume)
+        try:
+            t.train(killed_after(stop_after))
+        except Killed:
+            pass
+        finally:
+            t.close()
+        return t
+
+    t = train(tmp_path / "straight")
+    history = json.loads((tmp_path / "straight" / "config.json").read_text())
+    assert history["stages"] == [
+        {"start": 3, "team_sizes": [4], "lr": 3e-5, "updates_per_episode": 1},
+        {"start": 4, "new_data_set": True, "expert": "lattice"},
+    ]
+    assert [g["lr"] for g in t.optim.param_groups] == [3e-5]
+    rows = t.history
+    assert (
+        [r["num_robots"] for r in rows]
+        == [5, 5, 4, 4]
+        == [cfg.at(e).episode_num_robots(e) for e in range(1, 5)]
+    )
+    # episode 4 adds to (and its updates draw from) a data set of its own, labelled by its teacher
+    assert rows[3]["dataset_size"] == rows[3]["samples"]
+    assert rows[2]["dataset_size"] == rows[0]["samples"] + rows[1]["samples"] + rows[2]["samples"]
+    assert (tmp_path / "straight" / "dataset-ep0004" / "sizes.bin").stat().st_size == rows[3][
+        "samples"
+    ]
+    assert set(t.collector._envs) == {(5, "paper"), (4, "paper"), (4, "lattice")}
+    assert json.loads((tmp_path / "straight" / "config.json").read_text())["expert"] == "paper"
+    train(tmp_path / "split", stop_after=3)  # killed after episode 3's checkpoint
+    assert not (tmp_path / "split" / "dataset-ep0004").exists()
+    train(tmp_path / "split", resume=True)
+    a = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)
+    b = torch.load(tmp_path / "split" / "checkpoint.pt", weights_only=True)
+    for k in a["policy"]:
+        assert torch.equal(a["policy"][k], b["policy"][k]), k
+
+
+def test_an_evaluate_protocol_extends_another(tmp_path):
+    from bulletform.evaluation.protocol import load_protocol
+
+    write(tmp_path / "base.toml", "trials = 20\nduration_s = 60.0\n")
+    write(tmp_path / "short.toml", 'extends = "base.toml"\ntrials = 2\n')
+    cfg = load_protocol(tmp_path / "short.toml")
+    assert cfg["trials"] == 2 and cfg["duration_s"] == 60.0
+
+
+CHAIN = {  # train/triangulation.toml's stage start -> the run of the shipped default's lineage
+    1: "train/quick-triangulation-mean.toml",
+    301: "experiments/triangulation-chain/robust-triangulation.toml",
+    401: "experiments/triangulation-chain/robust-triangulation-clean.toml",
+    441: "experiments/triangulation-chain/scale-triangulation-robust20.toml",
+    501: "experiments/triangulation-chain/scale-triangulation-polish.toml",
+}
+PER_RUN = {  # keys a run of the chain sets for itself, not for what it learns
+    "episodes", "seed", "init_policy", "threads", "num_robots", "eval_every", "eval_trials",
+    "eval_other_num_robots", "keep_every", "stages", "beta_origin",
+}  # fmt: skip
+
+
+def test_the_default_networks_one_run_recipe_is_its_five_run_lineage():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    one_run = load_config(root / "train/triangulation.toml")
+    starts = sorted(CHAIN)
+    assert [s["start"] for s in one_run.stages] == starts[1:]
+    assert all(s["new_data_set"] for s in one_run.stages)
+    ends = starts[1:] + [one_run.episodes + 1]
+    for start, end in zip(starts, ends, strict=True):
+        run = load_config(root / CHAIN[start])
+        assert end - start == run.episodes, CHAIN[start]
+        stage = one_run.at(start).to_dict()
+        want = run.to_dict()
+        if start == 1:  # the one run's data set is kept per team size from its first episode on
+            want["team_sizes"] = [5]
+        assert {k: v for k, v in stage.items() if k not in PER_RUN} == {
+            k: v for k, v in want.items() if k not in PER_RUN
+        }, CHAIN[start]
+        # β in the stage's k-th episode is β in the run's k-th episode
+        assert [one_run.at(e).beta(e) for e in range(start, end)] == [
+            run.beta(k) for k in range(1, run.episodes + 1)
+        ], CHAIN[start]
+
+
+def test_train_recipes_repeat_at_most_a_quarter_of_their_setting_lines():
+    """Recipes as diffs: of the setting lines in ``train/*.toml`` (not comments, blank lines or
+    table headers), at most 25 % also stand in another file there."""
+    from collections import Counter
+    from pathlib import Path
+
+    files = sorted((Path(__file__).resolve().parents[1] / "train").glob("*.toml"))
+    lines = {
+        f: [
+            s
+            for s in (raw.strip() for raw in f.read_text().splitlines())
+            if s and not s.startswith(("#", "["))
+        ]
+        for f in files
+    }
+    files_with = Counter(s for f in files for s in set(lines[f]))
+    total = sum(len(v) for v in lines.values())
+    repeated = sum(files_with[s] > 1 for v in lines.values() for s in v)
+    assert len(files) >= 5 and repeated / total <= 0.25, (repeated, total)
