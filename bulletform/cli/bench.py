@@ -18,6 +18,7 @@ import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -216,7 +217,7 @@ def bench_policy(reps: int) -> dict:
     model = FormationPolicy().eval()
     fast, fast16 = FastPolicy(model), FastPolicy(model, bf16=True)
     rng = np.random.default_rng(0)
-    out = {
+    out: dict[str, Any] = {
         "maps": "LIDAR maps and Gabriel graph of a team after 20 expert steps from seed 0",
         "ms_per_robot_step": {},
         "fast_ms_per_robot_step": {},
@@ -277,7 +278,7 @@ def bench_closed_loop(steps: int, repeats: int, sizes=(5, 9, 20, 50)) -> dict:
         which = "shipped triangulation (fast fp32)"
     except FileNotFoundError:
         policy, which = Policy(FormationPolicy(), fast=True), "untrained (no shipped weights)"
-    out = {
+    out: dict[str, Any] = {
         "policy": which,
         "repeats": repeats,
         "sim_s_per_wall_s": {},

@@ -99,7 +99,7 @@ def bench_learner(updates: int = 50, threads: int = 2, episodes: int = 4, steps:
         opt.step()
 
     grad_rel = _first_batch_grad_gap(plain, fast, fast_model, batches[0])
-    times = {"plain": [], "fast": []}
+    times: dict[str, list[float]] = {"plain": [], "fast": []}
     for x, ei, t in batches:
         for name, forward, opt in (("plain", plain, opts[0]), ("fast", fast, opts[1])):
             t0 = time.perf_counter()

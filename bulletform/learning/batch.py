@@ -7,6 +7,7 @@ never mixes teams. Pure functions of numpy arrays, shared by the trainer and ``m
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,7 +58,11 @@ def team_batch(teams: list[Team], mobile: list[np.ndarray] | np.ndarray) -> Team
 
 
 def draw_records(
-    rng: np.random.Generator, count: int, team_size: np.ndarray, mobile_of, batch_size: int
+    rng: np.random.Generator,
+    count: int,
+    team_size: Callable[[np.ndarray], np.ndarray],
+    mobile_of: Callable[[int], int],
+    batch_size: int,
 ) -> np.ndarray:
     """Record indices of one mixed-size mini-batch, sorted: records drawn uniformly from
     ``[0, count)`` until their mobile robots number at least ``batch_size``. ``team_size`` maps

@@ -9,7 +9,8 @@ in episode ``e`` comes from ``(seed, e)``, so an episode's data do not depend on
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -21,6 +22,9 @@ from bulletform.policy.fast import FastPolicy
 from bulletform.policy.model import FormationPolicy, gso_to_edge_index
 from bulletform.policy.runtime import Policy
 from bulletform.tasks import task_class
+
+if TYPE_CHECKING:
+    from bulletform.envs.base import FormationEnvBase
 
 HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark or blind start
 
@@ -83,7 +87,7 @@ class Collector:
     def __init__(self, config: TrainConfig):
         self.cfg = config
         self.env_kwargs = env_kwargs_of(config)
-        self._envs = {}
+        self._envs: dict[tuple[int | None, str], FormationEnvBase] = {}
         self.env = self.env_of(config.num_robots)  # the run's primary size (evaluation)
         self.n = self.env.num_robots
         self.mobile = ~self.env.landmark_mask
@@ -178,10 +182,12 @@ class Collector:
         learner_share = []
         skipped = 0
         t = 0.0
-        fast = None if cfg.bf16 else FastPolicy(model)  # the weights are fixed for the episode
+        # the weights are fixed for the episode
+        fast: FastPolicy | Policy | None = None if cfg.bf16 else FastPolicy(model)
         if "message_age" in obs:  # impaired links: the policy keeps features for old messages
-            fast = Policy(model, fast=True)
-            fast.reset(env.impairments.message_max_age_steps)
+            held = Policy(model, fast=True)
+            held.reset(env.impairments.message_max_age_steps)
+            fast = held
         for k in range(steps):
             expert = info["expert_action"]
             if k % stride == 0:
@@ -239,7 +245,7 @@ class Snapshots:
 
 def collect_episode(
     collector: Collector, model: FormationPolicy, episode: int
-) -> tuple[Snapshots, dict, dict]:
+) -> tuple[Snapshots, dict, Mapping[str, Any]]:
     """Episode ``episode`` into memory: its snapshots, its statistics and the state of its
     generator ``default_rng([seed, episode])`` after the β coin flips (the episode's updates
     draw their mini-batches from it next)."""

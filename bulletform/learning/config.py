@@ -371,7 +371,7 @@ class TrainConfig:
             ranged = [n for n in names if _is_range(self.impairments[n])]
             chosen = set(rng.choice(ranged, self.impairments_per_episode, replace=False).tolist())
             names = [n for n in names if n in chosen or not _is_range(self.impairments[n])]
-        out = {}
+        out: dict[str, object] = {}
         for name in names:
             value = self.impairments[name]
             if _is_range(value):
@@ -409,13 +409,17 @@ class TrainConfig:
         import inspect
 
         src = ast.parse(inspect.getsource(cls))
-        body = src.body[0].body
-        docs = {}
+        cls_def = src.body[0]
+        assert isinstance(cls_def, ast.ClassDef)
+        body = cls_def.body
+        docs: dict[str, str] = {}
         for a, b in zip(body, body[1:], strict=False):
             if (
                 isinstance(a, ast.AnnAssign)
+                and isinstance(a.target, ast.Name)
                 and isinstance(b, ast.Expr)
                 and isinstance(b.value, ast.Constant)
+                and isinstance(b.value.value, str)
             ):
                 docs[a.target.id] = b.value.value
         return docs

@@ -13,6 +13,7 @@ import resource
 import signal
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -44,6 +45,9 @@ from bulletform.policy.model import FormationPolicy, PolicyConfig
 from bulletform.policy.runtime import Policy
 from bulletform.policy.sparse_blocks import SparseTrainingForward
 from bulletform.tasks import task_class
+
+if TYPE_CHECKING:
+    from bulletform.learning.workers import RayCollectors
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
@@ -104,7 +108,7 @@ class DaggerTrainer:
         self.env = self.collector.env
         self.n = self.collector.n
         self.mobile = self.collector.mobile
-        self.workers = None  # RayCollectors, started on the first round that needs them
+        self.workers: RayCollectors | None = None  # started on the first round that needs them
         torch.manual_seed(config.seed)
         self.model = FormationPolicy(
             PolicyConfig(hops=config.gnn_hops, aggregation=config.gnn_aggregation)
@@ -140,7 +144,9 @@ class DaggerTrainer:
             path = self.run_dir / PRIOR_DATA
             priors = self._open_priors(json.loads(path.read_text()) if path.is_file() else [])
         # what the updates sample from
-        self.D = self.data if config.team_sizes else AggregateDataset(priors, self.data)
+        self.D: MixedTeamDataset | AggregateDataset = (
+            self.data if config.team_sizes else AggregateDataset(priors, self.data)
+        )
         from torch.utils.tensorboard import SummaryWriter
 
         self.writer = SummaryWriter(str(self.run_dir))
@@ -318,10 +324,16 @@ class DaggerTrainer:
             out.append((stats, rng))
         return out
 
+    def _mixed(self) -> MixedTeamDataset:
+        """D of a run with ``team_sizes`` (records of several sizes)."""
+        if not isinstance(self.D, MixedTeamDataset):
+            raise ValueError("team sizes drawn per batch need a run with team_sizes set")
+        return self.D
+
     def _draw_batch(
         self,
         rng: np.random.Generator,
-        records_of: dict | None = None,
+        records_of: dict[int, np.ndarray] | None = None,
         cfg: TrainConfig | None = None,
     ):
         """One mini-batch's teams, mirrored as ``mirror_augment`` draws, and their mobile masks:
@@ -332,9 +344,11 @@ class DaggerTrainer:
         ``cfg``: the settings of the episode's stage, default the run's)."""
         cfg = cfg or self.cfg
         if cfg.batch_by_team_size:
+            assert records_of is not None, "batch_by_team_size draws from D's records per size"
             idx = draw_one_size(rng, cfg.team_sizes, records_of, cfg.batch_size)
         elif cfg.team_sizes:
-            idx = draw_records(rng, self.D.count, self.D.team_size, lambda n: n, cfg.batch_size)
+            D = self._mixed()
+            idx = draw_records(rng, D.count, D.team_size, lambda n: n, cfg.batch_size)
         else:
             teams = max(1, math.ceil(cfg.batch_size / int(self.mobile.sum())))
             idx = np.sort(rng.integers(0, self.D.count, teams))
@@ -353,7 +367,7 @@ class DaggerTrainer:
             group["lr"] = cfg.lr
         self.model.train()
         losses = []
-        records_of = self.D.records_of() if cfg.batch_by_team_size else None  # D is fixed here
+        records_of = self._mixed().records_of() if cfg.batch_by_team_size else None  # D fixed
         for _ in range(cfg.updates_per_episode):
             batch = team_batch(*self._draw_batch(rng, records_of, cfg))
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
@@ -377,7 +391,7 @@ class DaggerTrainer:
         modes = {"": 0.0}  # tag prefix -> hand-over time (0: the policy drives from the start)
         if cfg.eval_handover_s > 0:
             modes["hold_"] = cfg.eval_handover_s
-        out = {}
+        out: dict[int, dict[str, float]] = {}
         for n in sizes:
             out[n] = {}
             for tag, handover_s in modes.items():

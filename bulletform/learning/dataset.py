@@ -60,7 +60,7 @@ class TeamDataset:
             else {k: open(self.root / f"{k}.bin", "ab") for k in ("maps", "gso", "actions")}
         )
         self.count = os.path.getsize(self.root / "maps.bin") // self.map_bytes
-        self._readers = None
+        self._readers: dict[str, int] | None = None
         self._dirty = False
 
     def append(self, maps: np.ndarray, gso: np.ndarray, actions: np.ndarray) -> None:
@@ -158,8 +158,9 @@ class MixedTeamDataset:
             n: TeamDataset(self.root / f"n{n}", n, np.zeros(n, dtype=bool)) for n in self.sizes
         }
         self._order_path = self.root / "sizes.bin"
-        self.order = np.fromfile(self._order_path, np.uint8) if self._order_path.exists() else None
-        self.order = [] if self.order is None else self.order.tolist()
+        self.order: list[int] = (
+            np.fromfile(self._order_path, np.uint8).tolist() if self._order_path.exists() else []
+        )
         self._order_file = open(self._order_path, "ab")
         self._local = self._local_indices()
 
@@ -278,16 +279,17 @@ class AggregateDataset:
         """Records ``idx`` of the union, in the order given."""
         idx = np.asarray(idx)
         part = np.searchsorted(self.offsets, idx, side="right") - 1
-        out = None
+        out: list[np.ndarray] = []
         sources = [d for d, _ in self.priors] + [self.own]
         for k in np.unique(part):
             sel = np.flatnonzero(part == k)
             got = sources[k].get(idx[sel] - self.offsets[k])
-            if out is None:
+            if not out:
                 out = [np.empty((len(idx), *g.shape[1:]), g.dtype) for g in got]
             for o, g in zip(out, got, strict=True):
                 o[sel] = g
-        return tuple(out)
+        maps, gso, actions = out
+        return maps, gso, actions
 
     def get_teams(self, idx: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Records ``idx`` of the union as a list of ``(maps, gso, actions)``."""

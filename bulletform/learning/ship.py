@@ -63,7 +63,7 @@ def run_summary(run: Path) -> dict:
     }
 
 
-def _sources(run_dirs: list, members: list) -> list[tuple[str, dict, list[dict]]]:
+def _sources(run_dirs: list | tuple, members: list | tuple) -> list[tuple[str, dict, list[dict]]]:
     """``(label, policy dict, [training summary per network])`` for every source, in member order."""
     out = []
     for name in members:

@@ -10,6 +10,8 @@ written to the data set.
 from __future__ import annotations
 
 import socket
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -36,7 +38,7 @@ class CollectWorker:
         """Returns once the worker's world and network exist (Ray builds actors lazily)."""
         return True
 
-    def run(self, episode: int, state_dict: dict) -> tuple[dict, dict, dict]:
+    def run(self, episode: int, state_dict: dict) -> tuple[dict, dict, Mapping[str, Any]]:
         self.model.load_state_dict(state_dict)
         snaps, stats, rng_state = collect_episode(self.collector, self.model, episode)
         stats["last_obs"] = {"occupancy": stats["last_obs"]["occupancy"]}
@@ -109,7 +111,7 @@ class RayCollectors:
         todo = list(episodes)[::-1]
         results: dict[int, tuple] = {}
         tries = dict.fromkeys(episodes, 0)
-        running = {}  # object ref -> (actor index, episode)
+        running: dict = {}  # object ref -> (actor index, episode)
         idle = list(range(len(self.actors)))
         while todo or running:
             while todo and idle:

@@ -30,8 +30,8 @@ def aggregate_held(
             f"a message {age.max()} steps old but only {len(history)} steps of features kept: "
             "call reset() at the start of every episode"
         )
-    feats = torch.stack(list(history)) if history else None
     n, f = history[0].shape
+    feats = torch.stack(list(history))
     out = torch.zeros(n, f, dtype=history[0].dtype)
     if len(i):
         ti = torch.from_numpy(i)
@@ -48,7 +48,9 @@ class Mailboxes:
 
     def __init__(self, num_robots: int, max_age: int):
         self.n = num_robots
-        self.outbox = [deque(maxlen=max_age + 1) for _ in range(num_robots)]  # (step, feature)
+        self.outbox: list[deque[tuple[int, Tensor]]] = [
+            deque(maxlen=max_age + 1) for _ in range(num_robots)
+        ]  # (step, feature)
         self.mailbox: list[dict[int, tuple[int, Tensor]]] = [{} for _ in range(num_robots)]
 
     def send(self, step: int, features: list[Tensor]) -> None:
@@ -58,7 +60,7 @@ class Mailboxes:
     def receive(self, step: int, message_age: np.ndarray) -> None:
         """Robot i takes from the link what ``message_age`` says arrived (newer than it holds)."""
         for i in range(self.n):
-            for j in np.flatnonzero(np.asarray(message_age[i]) >= 0):
+            for j in np.flatnonzero(np.asarray(message_age[i]) >= 0).tolist():
                 sent = step - int(message_age[i, j])
                 if self.mailbox[i].get(j, (-1,))[0] != sent:
                     self.mailbox[i][j] = (sent, dict(self.outbox[j])[sent])

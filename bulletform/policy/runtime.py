@@ -8,12 +8,16 @@ returns a :class:`Policy`.
 from __future__ import annotations
 
 from collections import deque
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from bulletform.kinematics import forward_deadband
 from bulletform.policy.model import FormationPolicy
+
+if TYPE_CHECKING:
+    from bulletform.policy.messages import Mailboxes
 
 
 def check_deadband(value) -> float:
@@ -137,8 +141,10 @@ class Policy:
         ``Impairments.message_max_age_steps``, 20 by default)."""
         self._step = 0
         self._max_age = int(max_age)
-        self._history = [deque(maxlen=self._max_age + 1) for _ in self.models]
-        self._mail = [None for _ in self.models]
+        self._history: list[deque[torch.Tensor]] = [
+            deque(maxlen=self._max_age + 1) for _ in self.models
+        ]
+        self._mail: list[Mailboxes | None] = [None for _ in self.models]
 
     @torch.no_grad()
     def _act_held(self, k, occ, gso, message_age, decentralized) -> np.ndarray:
