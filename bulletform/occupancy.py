@@ -112,29 +112,46 @@ def add_compass(
     return out
 
 
-def in_map(points_xy: np.ndarray, positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
+def in_map(
+    points_xy: np.ndarray, positions: np.ndarray, headings: np.ndarray, margin: float = 0.0
+) -> np.ndarray:
     """``bool (N, M)``: world point ``m`` (``(M, 2)`` m) lies in the map square of robot ``n``
-    (``positions (N, 2)`` m, ``headings (N,)`` rad), i.e. in one of its 100 x 100 cells. Geometry
-    only: whether its LIDAR would see a body there (occlusion, height) is not checked."""
+    (``positions (N, 2)`` m, ``headings (N,)`` rad), i.e. in one of its 100 x 100 cells; with
+    ``margin`` (m), so does the point moved by up to ``margin`` along each of the robot's axes
+    (it lies that far inside). Geometry only: whether its LIDAR would see a body there
+    (occlusion, height) is not checked."""
     body = world_to_body(points_xy, np.asarray(positions, dtype=float), np.asarray(headings))
     n, m = body.shape[:2]
-    return cell_indices(body.reshape(-1, 2))[2].reshape(n, m)
+    shifts = (
+        [(0.0, 0.0)]
+        if margin == 0
+        else [(dx, dy) for dx in (-margin, margin) for dy in (-margin, margin)]
+    )
+    inside = np.ones((n, m), dtype=bool)
+    for shift in shifts:  # the square is convex and axis-aligned in the body frame: corners do
+        inside &= cell_indices((body + np.asarray(shift)).reshape(-1, 2))[2].reshape(n, m)
+    return inside
 
 
-def blind_robots(positions: np.ndarray, headings: np.ndarray, landmark_mask) -> np.ndarray:
+def blind_robots(
+    positions: np.ndarray, headings: np.ndarray, landmark_mask, margin: float = 0.0
+) -> np.ndarray:
     """``int (K,)``: the mobile robots (rows where not ``landmark_mask``) whose map square holds
-    no other robot, mobile or landmark (:func:`in_map`): their maps are empty but for noise."""
+    no other robot, mobile or landmark (:func:`in_map`): their maps are empty but for noise.
+    With ``margin`` (m): those whose square holds no robot ``margin`` inside it (a superset)."""
     lm = np.asarray(landmark_mask, dtype=bool)
     pos = np.asarray(positions, dtype=float)
     mobile = np.flatnonzero(~lm)
-    seen = in_map(pos, pos[mobile], np.asarray(headings)[mobile])  # (mobile, every robot)
+    seen = in_map(pos, pos[mobile], np.asarray(headings)[mobile], margin)  # (mobile, every robot)
     seen[np.arange(len(mobile)), mobile] = False
     return mobile[~seen.any(axis=1)]
 
 
-def landmarks_in_view(positions: np.ndarray, headings: np.ndarray, landmark_mask) -> np.ndarray:
+def landmarks_in_view(
+    positions: np.ndarray, headings: np.ndarray, landmark_mask, margin: float = 0.0
+) -> np.ndarray:
     """``bool (L,)``: each landmark (rows of ``positions`` where ``landmark_mask``) lies in the map
-    square of at least one mobile robot (:func:`in_map`)."""
+    square of at least one mobile robot (:func:`in_map`); with ``margin`` (m), that far inside."""
     lm = np.asarray(landmark_mask, dtype=bool)
     pos = np.asarray(positions, dtype=float)
-    return np.asarray(in_map(pos[lm], pos[~lm], np.asarray(headings)[~lm]).any(axis=0))
+    return np.asarray(in_map(pos[lm], pos[~lm], np.asarray(headings)[~lm], margin).any(axis=0))

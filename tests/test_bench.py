@@ -8,7 +8,7 @@ import pytest
 
 from bulletform.cli import bench
 
-pytestmark = pytest.mark.slow  # simulator runs, training or Ray
+pytestmark = pytest.mark.slow  # simulator runs and training (--training-quick: no Ray)
 
 
 def test_bench_writes_the_issue_keys(tmp_path, capsys):

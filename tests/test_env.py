@@ -199,6 +199,22 @@ def test_reflected_world_gives_mirrored_maps_and_expert(env_id):
             e.close()
 
 
+@pytest.mark.parametrize("env_id", ["bulletform/Formation-v0", "bulletform/LineFormation-v0"])
+def test_start_of_a_seed_is_where_reset_places_the_team(env_id):
+    """``start_of(seed)`` draws what ``reset(seed=seed)`` builds; the robots then settle on their
+    wheels by under a millimetre, and the start searches rely on that bound."""
+    env = gym.make(env_id, observe=False).unwrapped
+    try:
+        for seed in range(5):
+            pos, head = env.start_of(seed)
+            _, info = env.reset(seed=seed)
+            assert np.abs(info["positions"] - pos).max() < 1e-3
+            assert np.abs(np.angle(np.exp(1j * (info["headings"] - head)))).max() < 1e-3
+            assert not np.allclose(env.start_of(seed + 1)[0], pos)
+    finally:
+        env.close()
+
+
 def test_start_disc_keeps_the_density_of_20_robots_in_5_m():
     from bulletform.envs.starts import start_radius_for
 

@@ -29,6 +29,7 @@ def test_results_do_not_depend_on_worker_count(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.ray
 def test_ray_backend_gives_the_local_results(tmp_path):
     pytest.importorskip("ray")
     local = run_trials(EXPERT_TRIALS, tmp_path / "local", workers=1)

@@ -257,6 +257,25 @@ def test_in_map_by_hand():
     )
 
 
+def test_in_map_with_a_margin_keeps_points_that_far_inside(rng):
+    """By hand: with margin d a point counts when its body offset is in [-5 + d, 5 - d) on both
+    axes; so a margin only removes points, and a point it keeps stays inside when moved by
+    up to d along the robot's axes."""
+    from bulletform.occupancy import in_map
+
+    pts = rng.uniform(-7, 7, (400, 2))
+    robots, heads = rng.uniform(-1, 1, (3, 2)), rng.uniform(-np.pi, np.pi, 3)
+    d = 0.3
+    got = in_map(pts, robots, heads, margin=d)
+    for n, ((x, y), th) in enumerate(zip(robots, heads, strict=True)):
+        bx = np.cos(th) * (pts[:, 0] - x) + np.sin(th) * (pts[:, 1] - y)
+        by = -np.sin(th) * (pts[:, 0] - x) + np.cos(th) * (pts[:, 1] - y)
+        ok = (bx - d >= -5) & (bx + d < 5) & (by - d >= -5) & (by + d < 5)
+        np.testing.assert_array_equal(got[n], ok)
+    assert not (got & ~in_map(pts, robots, heads)).any()
+    assert got.any() and (in_map(pts, robots, heads) & ~got).any()
+
+
 def test_blind_robots_by_hand():
     from bulletform.occupancy import blind_robots
 

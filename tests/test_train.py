@@ -448,6 +448,14 @@ def test_blind_start_share_redraws_starts_until_some_robot_sees_no_other(tmp_pat
             assert hidden or blind
             kinds.add((hidden, blind))
         assert len(kinds) > 1
+        # the start taken is the first blind one of the episode's fixed sequence of seeds, found
+        # here by building every start of it (the search skips most without building them)
+        seed = episode_seed(3, 1)
+        for k in range(200):
+            _, info = env.reset(seed=(seed + k * 7_919_111) % (2**31))
+            if _blind_by_hand(info):
+                break
+        np.testing.assert_array_equal(every.start(1)[1]["positions"], info["positions"])
     finally:
         for t in (every, both):
             t.close()

@@ -9,7 +9,8 @@ import torch
 from bulletform.learning.config import load_config
 from bulletform.learning.dagger import DaggerTrainer
 
-pytestmark = pytest.mark.slow  # simulator runs, training or Ray
+# training on Ray workers (the module shares one Ray instance)
+pytestmark = [pytest.mark.slow, pytest.mark.ray]
 
 SMOKE = "train/smoke.toml"
 ROUND = [

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.utils.seeding import np_random
 
 from bulletform.constants import (
     DT_S,
@@ -140,17 +141,12 @@ class FormationEnvBase(gym.Env):
         return imp
 
     # ---- gym API ------------------------------------------------------------------------
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        options = dict(options or {})
-        # this episode's impairments: the option's, else the constructor's
-        self._set_impairments(
-            options.pop("impairments", self._default_impairments), self.num_robots
-        )
-        pos, head = self._check_start(options)
+    def _draw_start(self, rng, pos=None, head=None) -> tuple[np.ndarray, np.ndarray]:
+        """The start's positions ``(N, 2)`` m and headings ``(N,)`` rad: those given, else drawn
+        from ``rng`` (positions first, then headings)."""
         if pos is None:
             mobile = sample_start(
-                self.np_random,
+                rng,
                 self.task.num_mobile,
                 self.start_radius,
                 MIN_START_SEPARATION_M,
@@ -158,7 +154,22 @@ class FormationEnvBase(gym.Env):
             )
             pos = np.concatenate([mobile, self.task.landmarks])
         if head is None:
-            head = self.np_random.uniform(0.0, 2 * np.pi, self.num_robots)
+            head = rng.uniform(0.0, 2 * np.pi, self.num_robots)
+        return pos, head
+
+    def start_of(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        """The positions (m) and headings (rad) that ``reset(seed=seed)`` without a start in its
+        options places the team at, drawn by the same generator, without building the world."""
+        return self._draw_start(np_random(seed)[0])
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        # this episode's impairments: the option's, else the constructor's
+        self._set_impairments(
+            options.pop("impairments", self._default_impairments), self.num_robots
+        )
+        pos, head = self._draw_start(self.np_random, *self._check_start(options))
         if self.world.client is None:
             raise RuntimeError("environment is closed")
         self.world.build(pos, head, self.landmark_mask)

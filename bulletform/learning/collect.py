@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from bulletform.envs.base import FormationEnvBase
 
 HIDDEN_START_TRIES = 1000  # random starts drawn at most for one hidden-landmark or blind start
+START_PREVIEW_MARGIN_M = 0.02  # m: far above how far a robot moves settling on its wheels (< 1 mm)
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -109,19 +110,19 @@ class Collector:
             )
         return self._envs[size, expert]
 
-    def _landmark_hidden(self, info: dict) -> bool:
-        """Some landmark lies in no mobile robot's map square now (its expert label is unobservable)."""
+    def _landmark_hidden(self, positions, headings, margin: float = 0.0) -> bool:
+        """Some landmark lies in no mobile robot's map square (its expert label is unobservable);
+        with ``margin`` (m): in none ``margin`` inside it (true whenever it is without margin)."""
         landmarks = ~self.mobile  # line and circle: their one team; triangulation: none
         if not landmarks.any():
             return False
-        return not all(landmarks_in_view(info["positions"], info["headings"], landmarks))
+        return not all(landmarks_in_view(positions, headings, landmarks, margin))
 
-    def _some_robot_blind(self, info: dict) -> bool:
-        """Some mobile robot's map square holds no other robot now (its map shows nothing)."""
-        landmarks = (
-            np.zeros(len(info["positions"]), bool) if not (~self.mobile).any() else ~self.mobile
-        )
-        return len(blind_robots(info["positions"], info["headings"], landmarks)) > 0
+    def _some_robot_blind(self, positions, headings, margin: float = 0.0) -> bool:
+        """Some mobile robot's map square holds no other robot (its map shows nothing); with
+        ``margin`` (m): none ``margin`` inside it (true whenever it is without margin)."""
+        landmarks = np.zeros(len(positions), bool) if not (~self.mobile).any() else ~self.mobile
+        return len(blind_robots(positions, headings, landmarks, margin)) > 0
 
     def start(self, episode: int) -> tuple[dict, dict]:
         """Reset the environment for ``episode``: the random start of its seed, or, for a share
@@ -143,8 +144,14 @@ class Collector:
             return obs, info
         for k in range(HIDDEN_START_TRIES):
             if k:
-                obs, info = env.reset(seed=(seed + k * 7_919_111) % (2**31), options=options)
-            if wanted(info):
+                draw = (seed + k * 7_919_111) % (2**31)
+                # the drawn poses move by under a millimetre as the robots settle: a start that
+                # has no chance with a margin is skipped before its world is built and sensed
+                positions, headings = env.start_of(draw)
+                if not wanted(positions, headings, START_PREVIEW_MARGIN_M):
+                    continue
+                obs, info = env.reset(seed=draw, options=options)
+            if wanted(info["positions"], info["headings"]):
                 return obs, info
         raise RuntimeError(f"no start with {what} in {HIDDEN_START_TRIES} draws")
 
@@ -191,7 +198,9 @@ class Collector:
         for k in range(steps):
             expert = info["expert_action"]
             if k % stride == 0:
-                if cfg.skip_unobservable and self._landmark_hidden(info):
+                if cfg.skip_unobservable and self._landmark_hidden(
+                    info["positions"], info["headings"]
+                ):
                     skipped += 1
                 else:
                     sink(obs["occupancy"], obs["gso"], expert)
