@@ -16,12 +16,15 @@ $(STAMP): pyproject.toml constraints-cpu.txt
 	$(PY) -m pip install -q -c constraints-cpu.txt -e ".[$(EXTRAS)]"
 	touch $(STAMP)
 
+# pytest-xdist: one test process per core (THREADS); then the tests that start Ray, which
+# spread over the cores themselves, in one process
 test: $(STAMP)
-	$(PY) -m pytest -q -p no:cacheprovider tests
+	$(PY) -m pytest -q -p no:cacheprovider -n $(THREADS) -m "not ray" tests
+	$(PY) -m pytest -q -p no:cacheprovider -m ray tests
 
 # the unit tests: no simulator episode longer than a few seconds, no training, pools or Ray
 test-fast: $(STAMP)
-	$(PY) -m pytest -q -p no:cacheprovider -m "not slow" tests
+	$(PY) -m pytest -q -p no:cacheprovider -n $(THREADS) -m "not slow" tests
 
 # ruff, and mypy on bulletform/ (pyproject.toml [tool.mypy]: its baseline)
 lint: $(STAMP)
