@@ -215,6 +215,37 @@ def test_start_of_a_seed_is_where_reset_places_the_team(env_id):
         env.close()
 
 
+def test_observe_both_gives_each_robots_returns_and_the_same_maps():
+    """``observe="both"``: the maps are bit-identical to ``observe=True``'s under range noise and
+    dropout, and each return lies on its ring's cone (elevation -15 + 2 ring deg, by hand)
+    within the sensor's 10 m, in the sensor frame (z from the optical centre)."""
+    lidar = {"noise_std_m": 0.05, "dropout": 0.2}
+    envs = [FormationEnv(num_robots=6, lidar=lidar, observe=o) for o in (True, "both")]
+    try:
+        assert "points" not in envs[0].observation_space.spaces
+        obs = [e.reset(seed=3)[0] for e in envs]
+        act = np.tile([0.3, 0.5], (6, 1)).astype(np.float32)
+        for _ in range(4):
+            np.testing.assert_array_equal(obs[0]["occupancy"], obs[1]["occupancy"])
+            pts, count = obs[1]["points"], obs[1]["point_count"]
+            assert envs[1].observation_space.contains(obs[1])
+            assert count.sum() > 100 and pts.shape == (6, 16 * 900, 4)
+            for i in range(6):
+                mine, rest = pts[i, : count[i]], pts[i, count[i] :]
+                assert not rest.any()
+                ring = mine[:, 3]
+                assert np.array_equal(ring, np.round(ring)) and 0 <= ring.min() <= ring.max() <= 15
+                el = np.degrees(np.arctan2(mine[:, 2], np.hypot(mine[:, 0], mine[:, 1])))
+                np.testing.assert_allclose(el, -15 + 2 * ring, atol=1e-3)
+                assert np.linalg.norm(mine[:, :3], axis=1).max() < 10.3
+            obs = [e.step(act)[0] for e in envs]
+    finally:
+        for e in envs:
+            e.close()
+    with pytest.raises(ValueError, match="observe"):
+        FormationEnv(num_robots=3, observe="points")
+
+
 def test_start_disc_keeps_the_density_of_20_robots_in_5_m():
     from bulletform.envs.starts import start_radius_for
 

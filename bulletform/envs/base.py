@@ -15,11 +15,10 @@ from bulletform.constants import (
     DT_S,
     FOOTPRINT_RADIUS_M,
     MAX_WHEEL_SPEED_MPS,
-    MIN_START_SEPARATION_M,
 )
 from bulletform.envs.layers import Layers, episode_layers, observation_space, sensor_config
 from bulletform.envs.observation import EdgeList, OccupancyMaps
-from bulletform.envs.starts import sample_start, start_radius_for
+from bulletform.envs.starts import draw_start, start_radius_for
 from bulletform.impairments import Impairments
 from bulletform.occupancy import MAP_FRAMES, MAP_SIZE
 from bulletform.sim.lidar import Lidar, LidarConfig
@@ -40,7 +39,7 @@ class FormationEnvBase(gym.Env):
         max_wheel_speed: float = MAX_WHEEL_SPEED_MPS,
         lidar: LidarConfig | dict | None = None,
         render_mode: str | None = None,
-        observe: bool = True,
+        observe: bool | str = True,
         start_radius: float | None = None,
         physics_hz: float = PHYSICS_HZ,
         render_size: int = 480,
@@ -49,6 +48,8 @@ class FormationEnvBase(gym.Env):
         map_frame: str = "body",
         impairments: Impairments | dict | None = None,
     ):
+        if observe not in (True, False, "both"):
+            raise ValueError(f"observe must be True, False or 'both', got {observe!r}")
         if map_frame not in MAP_FRAMES:
             raise ValueError(f"map_frame must be one of {MAP_FRAMES}, got {map_frame!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -62,7 +63,8 @@ class FormationEnvBase(gym.Env):
         self.d_star = task.d_star
         self.dt = dt  # seconds between control steps
         self.max_wheel_speed = max_wheel_speed  # m/s at action 1.0
-        self.observe = observe  # False: skip the LIDAR (maps are all zero), e.g. for expert runs
+        # False: skip the LIDAR (maps are all zero), e.g. for expert runs; "both": maps and returns
+        self.observe = observe
         self.start_radius = float(start_radius)  # m, radius of the random-start disc
         self.render_mode = render_mode
         self.render_size = render_size  # pixels of the square rgb_array image
@@ -77,7 +79,7 @@ class FormationEnvBase(gym.Env):
         # (egocentric, with a mark on the map's border towards world +x)
         self.map_frame = map_frame
         self.world = World(dt, physics_hz, landmark_body, solver_iterations)
-        self.observation_space = observation_space(n, self._default_impairments)
+        self.observation_space = observation_space(n, self._default_impairments, self._width())
         self.action_space = gym.spaces.Box(-1.0, 1.0, (n, 2), np.float32)
         self._zero_maps = np.zeros((n, MAP_SIZE, MAP_SIZE), dtype=np.uint8)
         # what shaped the maps, carried by every observation (OccupancyMaps)
@@ -141,26 +143,10 @@ class FormationEnvBase(gym.Env):
         return imp
 
     # ---- gym API ------------------------------------------------------------------------
-    def _draw_start(self, rng, pos=None, head=None) -> tuple[np.ndarray, np.ndarray]:
-        """The start's positions ``(N, 2)`` m and headings ``(N,)`` rad: those given, else drawn
-        from ``rng`` (positions first, then headings)."""
-        if pos is None:
-            mobile = sample_start(
-                rng,
-                self.task.num_mobile,
-                self.start_radius,
-                MIN_START_SEPARATION_M,
-                fixed=self.task.landmarks,
-            )
-            pos = np.concatenate([mobile, self.task.landmarks])
-        if head is None:
-            head = rng.uniform(0.0, 2 * np.pi, self.num_robots)
-        return pos, head
-
     def start_of(self, seed: int) -> tuple[np.ndarray, np.ndarray]:
         """The positions (m) and headings (rad) that ``reset(seed=seed)`` without a start in its
         options places the team at, drawn by the same generator, without building the world."""
-        return self._draw_start(np_random(seed)[0])
+        return draw_start(np_random(seed)[0], self.task, self.start_radius)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -169,7 +155,9 @@ class FormationEnvBase(gym.Env):
         self._set_impairments(
             options.pop("impairments", self._default_impairments), self.num_robots
         )
-        pos, head = self._draw_start(self.np_random, *self._check_start(options))
+        pos, head = draw_start(
+            self.np_random, self.task, self.start_radius, *self._check_start(options)
+        )
         if self.world.client is None:
             raise RuntimeError("environment is closed")
         self.world.build(pos, head, self.landmark_mask)
@@ -184,7 +172,7 @@ class FormationEnvBase(gym.Env):
             self.map_frame,
         )
         self._layers.team.start(self.world)
-        self.observation_space = observation_space(self.num_robots, self.impairments)
+        self.observation_space = observation_space(self.num_robots, self.impairments, self._width())
         return self._observe()
 
     def step(self, action):
@@ -210,8 +198,13 @@ class FormationEnvBase(gym.Env):
         gso = np.zeros((self.num_robots, self.num_robots), dtype=np.float32)
         gso[edges[:, 0], edges[:, 1]] = 1.0
         gso[edges[:, 1], edges[:, 0]] = 1.0
-        if self.observe:
+        points = None
+        if self.observe == "both":  # every culled ray cast: the maps are the same
+            scan = self.lidar.scan(self.world, self.np_random, (pos, head))
+            maps, points = scan.maps(), scan.padded(self._width())
+        elif self.observe:
             maps = self.lidar.maps(self.world, self.np_random, (pos, head))
+        if self.observe:
             # the next scan's random draws overlap the policy and the physics (same numbers)
             self.lidar.prefetch_draws(self.np_random, self.num_robots)
             maps = layers.maps(maps, head)
@@ -231,8 +224,14 @@ class FormationEnvBase(gym.Env):
             **layers.team.info(time_s),
         }
         obs = {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}
+        if points is not None:
+            obs["points"], obs["point_count"] = points
         obs.update(layers.observe(self._steps, edges))
         return obs, info
+
+    def _width(self) -> int:
+        """R of ``obs["points"]``: a scan's rays (0 unless ``observe = "both"``)."""
+        return self.lidar.rays_per_scan if self.observe == "both" else 0
 
     def render(self):
         if self.render_mode != "rgb_array":

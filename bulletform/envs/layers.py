@@ -41,14 +41,19 @@ def sensor_config(config: LidarConfig, imp: Impairments) -> LidarConfig:
     return config
 
 
-def observation_space(num_robots: int, imp: Impairments) -> spaces.Dict:
+def observation_space(num_robots: int, imp: Impairments, points_width: int = 0) -> spaces.Dict:
     """``occupancy`` and ``gso``; with impaired communication also ``message_age`` (``int64 (N,
-    N)``, -1 = none held, else 0..``message_max_age_steps``)."""
+    N)``, -1 = none held, else 0..``message_max_age_steps``); with ``points_width`` R > 0 also
+    ``points`` (``float32 (N, R, 4)``, each robot's returns: x, y, z in m, ring) and
+    ``point_count`` (``int32 (N,)``)."""
     n = num_robots
     entries: dict[str, spaces.Space] = {
         "occupancy": spaces.Box(0, 1, (n, MAP_SIZE, MAP_SIZE), np.uint8),
         "gso": spaces.Box(0.0, 1.0, (n, n), np.float32),
     }
+    if points_width:
+        entries["points"] = spaces.Box(-np.inf, np.inf, (n, points_width, 4), np.float32)
+        entries["point_count"] = spaces.Box(0, points_width, (n,), np.int32)
     if imp.communication:
         entries["message_age"] = spaces.Box(-1, imp.message_max_age_steps, (n, n), np.int64)
     return spaces.Dict(entries)

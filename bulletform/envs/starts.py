@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bulletform.constants import START_DENSITY_ROBOTS, START_RADIUS_M
+from bulletform.constants import MIN_START_SEPARATION_M, START_DENSITY_ROBOTS, START_RADIUS_M
 
 
 def start_radius_for(num_robots: int, radius: float = START_RADIUS_M) -> float:
@@ -62,3 +62,16 @@ def sample_start(
             placed[count] = q
             count += 1
     return placed[len(fixed) :].copy()
+
+
+def draw_start(rng: np.random.Generator, task, radius: float, pos=None, head=None):
+    """A start of ``task`` (a :class:`~bulletform.tasks.Task`): positions ``(N, 2)`` m (its mobile
+    robots by :func:`sample_start` in a disc of ``radius`` m, then its landmarks) and headings
+    ``(N,)`` rad, uniform; ``pos`` / ``head`` given are kept. Positions are drawn first."""
+    if pos is None:
+        fixed = task.landmarks
+        mobile = sample_start(rng, task.num_mobile, radius, MIN_START_SEPARATION_M, fixed=fixed)
+        pos = np.concatenate([mobile, fixed])
+    if head is None:
+        head = rng.uniform(0.0, 2 * np.pi, task.num_robots)
+    return pos, head

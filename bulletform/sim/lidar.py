@@ -42,6 +42,30 @@ class Scan:
     owner: np.ndarray
     """``(M,)`` the robot whose LIDAR made each return"""
     num_robots: int
+    ring: np.ndarray | None = None
+    """``(M,)`` each return's ring, 0 = the lowest elevation (-15 deg)"""
+    height_m: float = LIDAR_HEIGHT_M
+    """the sensor's optical centre above the ground (m): the sensor frame's origin in the body's"""
+
+    def padded(self, width: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``float32 (N, R, 4)`` each robot's returns in its sensor frame (x forward, y left, z up
+        from the optical centre, m) with their ring, in the order cast (ring, then azimuth),
+        zero beyond its count; and ``int32 (N,)`` the counts. R: ``width``, else the most any
+        robot has."""
+        if self.ring is None:
+            raise ValueError("this scan has no rings: make it with Lidar.scan")
+        n = self.num_robots
+        counts = np.bincount(self.owner, minlength=n).astype(np.int32)
+        most = int(counts.max(initial=0))
+        if width is not None and most > width:
+            raise ValueError(f"a robot has {most} returns, more than width = {width}")
+        out = np.zeros((n, most if width is None else width, 4), np.float32)
+        order = np.argsort(self.owner, kind="stable")
+        slot = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
+        rows = self.owner[order]
+        out[rows, slot, :3] = self.points[order] - [0.0, 0.0, self.height_m]
+        out[rows, slot, 3] = self.ring[order]
+        return out, counts
 
     def maps(self) -> np.ndarray:
         """``uint8 (N, 100, 100)``: each robot's occupancy map o_i(t) from its own returns (0.1 m cells)."""
@@ -499,13 +523,16 @@ class Lidar:
         hit &= pts[:, 2] >= self.config.ground_filter_m
         return pts, hit
 
-    def scan(self, world, rng: np.random.Generator) -> Scan:
+    def scan(self, world, rng: np.random.Generator, poses=None) -> Scan:
         """Every robot's returns in the pybullet ``world`` (a :class:`~bulletform.sim.world.World`:
         its robots' poses, link boxes and ground), culled exactly; ``Scan.maps()`` makes the
-        maps. Noise and dropout are drawn from ``rng``."""
-        pos, head = world.poses()
-        pts, owner = self.returns(world.client, pos, head, rng, world.ground, world.body_boxes())
-        return Scan(pts, owner, len(pos))
+        maps. Noise and dropout are drawn from ``rng``; ``poses``: ``world.poses()`` if the
+        caller has just read them."""
+        pos, head = world.poses() if poses is None else poses
+        pts, owner, ray = self._returns_of_rays(
+            world.client, pos, head, rng, world.ground, world.body_boxes()
+        )
+        return Scan(pts, owner, len(pos), ray // self.n_azimuth, self.config.height_m)
 
     def maps(self, world, rng: np.random.Generator, poses=None) -> np.ndarray:
         """``uint8 (N, 100, 100)``: the maps ``scan(world, rng).maps()`` gives, by the fastest
@@ -529,6 +556,11 @@ class Lidar:
         without them a box around each robot's bounding cylinder is used. Ground returns and
         points below ``ground_filter_m`` are removed.
         """
+        pts, owner, _ = self._returns_of_rays(client, positions, headings, rng, ground_id, boxes)
+        return pts, owner
+
+    def _returns_of_rays(self, client, positions, headings, rng, ground_id=0, boxes=None):
+        """:meth:`returns` and each return's ray (ring-major: ring ``ray // n_azimuth``)."""
         c = self.config
         noise, keep = self._draws(rng, len(positions))
         owner, ray, s0, s1, entry, links = self.segments_with_entry(positions, headings, boxes)
@@ -544,11 +576,11 @@ class Lidar:
                 None if keep is None else keep[owner, ray],
             )
         if len(ray) == 0:
-            return np.zeros((0, 3)), owner
+            return np.zeros((0, 3)), owner, ray
         pts, hit = self._returns(
             client, positions, headings, owner, ray, s0, s1, noise, keep, ground_id
         )
-        return pts[hit], owner[hit]
+        return pts[hit], owner[hit], ray[hit]
 
     def occupancy_maps(
         self, client, positions, headings, rng, ground_id: int = 0, boxes: BodyBoxes | None = None
