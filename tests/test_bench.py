@@ -23,6 +23,10 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
         == 0
     )
     res = json.loads(out.read_text())
+    for n in ("5", "20"):  # RecordRosbag's cost: its keys, and a bag that holds something
+        rec = res["recording"][n]
+        assert rec["recorded_step_ms"] > 0 and rec["plain_step_ms"] > 0
+        assert rec["bag_mb_per_sim_minute"] > 0
     lidar = res["lidar"]
     for key in (
         "maps_per_s",

@@ -11,9 +11,11 @@ ALLOWED = {  # floor -> the floors it may import (itself included), docs/design.
     TOP: {TOP},
     "sim": {"sim", TOP},
     "envs": {"envs", "sim", TOP},
+    "ros": {"ros", TOP},
+    "wrappers": {"wrappers", "ros", "envs", "sim", TOP},
     "policy": {"policy", TOP},
-    "evaluation": {"evaluation", "envs", "sim", "policy", TOP},
-    "learning": {"learning", "evaluation", "envs", "sim", "policy", TOP},
+    "evaluation": {"evaluation", "wrappers", "ros", "envs", "sim", "policy", TOP},
+    "learning": {"learning", "evaluation", "wrappers", "ros", "envs", "sim", "policy", TOP},
 }
 EXCEPTIONS = {
     # Policy.make_env builds the policy's env by id, read from the package root at call time

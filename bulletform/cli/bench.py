@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from bulletform.constants import DT_S
 from bulletform.machine import cpu_isa, cpu_model
 from bulletform.sim.world import physics_signature
 
@@ -186,6 +187,56 @@ def bench_env_step(steps: int) -> dict:
     return out
 
 
+def bench_recording(steps: int, sizes=(5, 20)) -> dict:
+    """The cost of :class:`~bulletform.wrappers.RecordRosbag` (``every=1``): median ms per step
+    of the same episode (expert actions) recorded, not recorded (``observe="both"``, as the
+    recorder needs) and with maps only (``observe=True``), the three stepped in turn, and the
+    bag's size per simulated minute. ``skipped`` without the ros extra."""
+    try:
+        import rosbags  # noqa: F401
+    except ImportError:
+        print("recording: skipped, rosbags is not installed (pip install 'bulletform[ros]')")
+        return {"skipped": "rosbags not installed"}
+    import tempfile
+
+    from bulletform.envs import FormationEnv
+    from bulletform.wrappers import RecordRosbag
+
+    out = {}
+    for n in sizes:
+        with tempfile.TemporaryDirectory() as tmp:
+            envs: dict[str, Any] = {
+                "maps_only": FormationEnv(num_robots=n, expert="paper"),
+                "plain": FormationEnv(num_robots=n, expert="paper", observe="both"),
+                "recorded": RecordRosbag(
+                    FormationEnv(num_robots=n, expert="paper", observe="both"), Path(tmp) / "b"
+                ),
+            }
+            try:
+                infos = {k: env.reset(seed=0)[1] for k, env in envs.items()}
+                times: dict[str, list[float]] = {k: [] for k in envs}
+                for _ in range(steps):
+                    for k, env in envs.items():
+                        t = time.perf_counter()
+                        infos[k] = env.step(infos[k]["expert_action"])[4]
+                        times[k].append(time.perf_counter() - t)
+            finally:
+                for env in envs.values():
+                    env.close()
+            bag = envs["recorded"].bags[0]
+            size = sum(f.stat().st_size for f in bag.iterdir())
+            ms = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+            out[str(n)] = {
+                "maps_only_step_ms": ms["maps_only"],
+                "plain_step_ms": ms["plain"],
+                "recorded_step_ms": ms["recorded"],
+                "recording_ms": ms["recorded"] - ms["plain"],
+                "recording_share": (ms["recorded"] - ms["plain"]) / ms["plain"],
+                "bag_mb_per_sim_minute": size / 1e6 / ((steps + 1) * DT_S) * 60,
+            }
+    return out
+
+
 def bench_gabriel(reps: int) -> dict:
     from bulletform.graph import (
         DENSE_MAX_N,
@@ -335,7 +386,16 @@ def bench_training(updates: int = 50, quick: bool = False) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-SECTIONS = ("lidar", "env_step", "gabriel", "policy", "closed_loop", "dataset", "training")
+SECTIONS = (
+    "lidar",
+    "env_step",
+    "recording",
+    "gabriel",
+    "policy",
+    "closed_loop",
+    "dataset",
+    "training",
+)
 
 
 def _span(closed_loop: dict, key: str, n: str) -> str:
@@ -430,6 +490,7 @@ def main(argv=None) -> int:
     sections = {
         "lidar": lambda: bench_lidar(3 * args.reps),
         "env_step": lambda: bench_env_step(args.steps),
+        "recording": lambda: bench_recording(args.steps, (5,) if args.quick else (5, 20)),
         "gabriel": lambda: bench_gabriel(args.reps),
         "policy": lambda: bench_policy(args.reps),
         "closed_loop": lambda: bench_closed_loop(args.steps, args.loop_repeats, args.loop_sizes),
@@ -500,6 +561,7 @@ def _rows(res: dict) -> list[tuple[str, str, str]]:
     return [
         *_lidar_rows(res["lidar"]),
         *_env_step_rows(res["env_step"]),
+        *_recording_rows(res["recording"]),
         *_gabriel_rows(res["gabriel"]),
         *_policy_rows(res["policy"]),
         *_closed_loop_rows(res["closed_loop"]),
@@ -542,6 +604,23 @@ def _env_step_rows(steps: dict) -> list[tuple[str, str, str]]:
             f"{100 * r['ray_cast_share']:.0f} % in rayTestBatch",
         )
         for n, r in steps.items()
+    ]
+
+
+def _recording_rows(R: dict) -> list[tuple[str, str, str]]:
+    """What recording a rosbag adds to a step, per team size."""
+    if "skipped" in R:
+        return [("RecordRosbag", "skipped", R["skipped"])]
+    return [
+        (
+            f"RecordRosbag N={n} (every=1)",
+            f"+{r['recording_ms']:.1f} ms",
+            f"{100 * r['recording_share']:.0f} % of a {r['plain_step_ms']:.1f} ms step; "
+            f"{r['bag_mb_per_sim_minute']:.0f} MB per simulated minute "
+            f"(maps only: {r['maps_only_step_ms']:.1f} ms a step)",
+        )
+        for n, r in R.items()
+        if n.isdigit()
     ]
 
 

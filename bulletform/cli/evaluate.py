@@ -23,6 +23,7 @@ import os
 import shlex
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -141,6 +142,13 @@ def _how_it_runs(g) -> None:
         "so its episode.gif is neither written nor overwritten",
     )
     g.add_argument(
+        "--rosbag",
+        action="store_true",
+        help="also write each recorded trial (a one-off run: its first) as a rosbag2 folder "
+        "(MCAP) beside its .npz in OUT/records/, for Foxglove, RViz or ros2 bag play "
+        "(docs/recording.md; pip install 'bulletform[ros]')",
+    )
+    g.add_argument(
         "--report-only",
         action="store_true",
         help="with --config: run nothing, write summary.md, results.json and figures from the "
@@ -159,8 +167,10 @@ def one_off(args, argv: list[str] | None = None) -> int:
     out = Path(args.out or f"reports/oneoff-{args.task}-{kind}")
     t0 = time.time()
     stats: dict = {}
+    if args.rosbag:  # a one-off run records its first trial
+        trials[0] = replace(trials[0], record=True)
     rows = run_trials(
-        trials, out, args.workers, args.resume, args.backend, args.address, stats=stats
+        trials, out, args.workers, args.resume, args.backend, args.address, stats, args.rosbag
     )
     wall = time.time() - t0
     lines = one_off_lines(args, rows, ctrl, duration, impairments)
@@ -353,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.time()
     stats: dict = {}
     rows = run_trials(
-        trials, out, args.workers, args.resume, args.backend, args.address, stats=stats
+        trials, out, args.workers, args.resume, args.backend, args.address, stats, args.rosbag
     )
     wall = time.time() - t0
     timing = f"{wall / 60:.1f} min on {args.workers} workers"

@@ -14,7 +14,7 @@ ENV_CLASSES = {
 }
 
 
-def make_env(task: str, num_robots: int | None = None, observe: bool = True, **kwargs):
+def make_env(task: str, num_robots: int | None = None, observe: bool | str = True, **kwargs):
     """Construct the task's environment class directly (no wrappers; truncation is the caller's).
     ``num_robots``: the team of a task of any size (default 5); a fixed team refuses another."""
     task_class(task)  # an unknown task is refused, naming the tasks

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import re
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +44,9 @@ class Trial:
     expert: str = "paper"  # the triangulation teacher of an expert trial (env keyword ``expert``)
     impairments: str = ""  # JSON of the env keyword ``impairments`` ("" = none)
     start: str = ""  # "" = the seed's random start; "lattice" = an exact triangulation (hold row)
+    rosbag: str = (
+        ""  # with record: also write the episode as a rosbag2 folder here (not in the key)
+    )
 
     @property
     def key(self) -> str:
@@ -190,6 +193,7 @@ def run_one(trial: Trial) -> tuple[dict, object, object]:
         render_every=ANIMATION_EVERY if trial.animate else 0,
         handover_s=trial.handover_s,
         start=trial.start,
+        rosbag=trial.rosbag or None,
     )
     rec, frames = res.pop("record", None), res.pop("frames", None)
     return {**asdict(trial), **res, **extra, "key": trial.key}, rec, frames
@@ -243,6 +247,13 @@ def record_name(row: dict) -> str:
     else:
         who = "learned-" + re.sub(r"[^A-Za-z0-9]+", "-", ctrl).strip("-")
     return f"{row['group']}_{row['task']}_{who}_N{row['num_robots']}_s{row['seed']}.npz"
+
+
+def rosbag_name(trial: Trial) -> str:
+    """The rosbag2 folder of a recorded trial, beside its ``.npz``: ``<record stem>-rosbag``."""
+    row = asdict(trial)
+    row["num_robots"] = trial.num_robots or task_class(trial.task).team_size
+    return record_name(row).removesuffix(".npz") + "-rosbag"
 
 
 def _save_record(row: dict, rec, records_dir: Path) -> dict:
@@ -379,8 +390,12 @@ def run_trials(
     backend: str = "local",
     address: str | None = None,
     stats: dict | None = None,
+    rosbag: bool = False,
 ) -> list[dict]:
     """Run ``trials`` (skipping those already in ``trials.jsonl`` with ``resume``); rows in trial order.
+
+    ``rosbag``: each recorded trial also writes its episode as a rosbag2 folder beside its
+    ``.npz`` (:func:`rosbag_name`; a trial run again replaces its folder).
 
     ``stats``, if given, receives ``ran`` and ``reused``: how many trials ran now and how many
     were kept from ``trials.jsonl``.
@@ -405,6 +420,11 @@ def run_trials(
         (t for t in trials if t.key not in done),
         key=lambda t: -((t.num_robots or 7) ** 1.5) * t.duration_s * (t.controller != "expert"),
     )
+    if rosbag:
+        todo = [
+            replace(t, rosbag=str((records / rosbag_name(t)).resolve())) if t.record else t
+            for t in todo
+        ]
     if stats is not None:
         stats.update(ran=len(todo), reused=len(trials) - len(todo))
     results = (

@@ -26,6 +26,7 @@ def run_trial(
     render_every: int = 0,
     handover_s: float = 0.0,
     start: str = "",
+    rosbag: str | None = None,
 ) -> dict:
     """Run one episode. ``controller`` is ``"expert"`` or an object with ``act(obs) -> (N, 2)``.
 
@@ -44,22 +45,30 @@ def run_trial(
     ``start = "lattice"`` (triangulation): the robots start on the N sites of a triangular lattice
     of spacing d* nearest to a site (:func:`~bulletform.lattice.lattice_patch`, every Gabriel edge
     at d*), headings drawn from the seed: a hold test with no expert.
+    ``rosbag``: also write the episode as a rosbag2 folder there, replacing one that exists
+    (:class:`~bulletform.wrappers.RecordRosbag`; the env then observes ``"both"``, same maps).
     ``render_every > 0`` also returns ``"frames"``: the env's ``rgb_array`` image every that many steps
     (``uint8 (F, 320, 320, 3)``); rendering only reads the simulation, so the metrics are unchanged.
     """
     expert = isinstance(controller, str) and controller == "expert"
     _check_trial(task, expert, duration_s, handover_s, start)
-    env = _trial_env(task, num_robots, expert, env_kwargs, render_every)
+    env = _trial_env(task, num_robots, expert, env_kwargs, render_every, bool(rosbag))
+    if rosbag:
+        from bulletform.wrappers import RecordRosbag
+
+        stepper = RecordRosbag(env, rosbag, overwrite=True)  # steps env, writes the bag
+    else:
+        stepper = env
     try:
         options = {"positions": lattice_patch(env.num_robots, env.d_star)} if start else {}
-        obs, info = env.reset(seed=int(seed), options=options)
+        obs, info = stepper.reset(seed=int(seed), options=options)
         if not expert and hasattr(controller, "reset"):
             controller.reset()  # a new episode (a policy forgets the features it kept)
         rec = _recorder(task, env, info) if record else None
         run = _Run(info)
         steps = int(round(duration_s / env.dt))
         lead_s = np.inf if expert else handover_s  # the expert leads until hand-over
-        info, action = run.drive(env, controller, obs, info, steps, lead_s, rec, render_every)
+        info, action = run.drive(stepper, controller, obs, info, steps, lead_s, rec, render_every)
         out = run.results(info, seed, env, steps)
         if rec is not None:
             rec.add(*_frame(info, np.zeros_like(action)))
@@ -68,7 +77,7 @@ def run_trial(
             out["frames"] = np.stack(run.frames)
         return out
     finally:
-        env.close()
+        stepper.close()
 
 
 def _recorder(task: str, env, info: dict) -> EpisodeRecorder:
@@ -87,15 +96,16 @@ def _check_trial(task: str, expert: bool, duration_s: float, handover_s: float, 
         raise ValueError(f"start must be '' or 'lattice' (triangulation only), got {start!r}")
 
 
-def _trial_env(task, num_robots, expert: bool, env_kwargs, render_every: int):
-    """The trial's env: the LIDAR off for the expert; eq. (7) as the triangulation teacher unless
-    ``env_kwargs`` name another (a policy records the teacher it learned from)."""
+def _trial_env(task, num_robots, expert: bool, env_kwargs, render_every: int, points: bool = False):
+    """The trial's env: the LIDAR off for the expert (on, with its returns, for ``points``); eq. (7)
+    as the triangulation teacher unless ``env_kwargs`` name another (a policy records the teacher
+    it learned from)."""
     kwargs = dict(env_kwargs or {})
     if len(task_class(task).teachers) > 1:
         kwargs.setdefault("expert", "paper")
     if render_every:
         kwargs.update(render_mode="rgb_array", render_size=320)
-    return make_env(task, num_robots, observe=not expert, **kwargs)
+    return make_env(task, num_robots, observe="both" if points else not expert, **kwargs)
 
 
 def _frame(info: dict, action) -> tuple:
