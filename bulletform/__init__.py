@@ -31,4 +31,12 @@ def load_policy(name_or_path, **kwargs):
     return _load(name_or_path, **kwargs)
 
 
-__all__ = ["load_policy", "ENV_IDS", "__version__"]
+def replay(bag, policy, **kwargs):
+    """Run ``policy`` on a rosbag2 bag's recorded scans and ``/tf`` poses; the actions it would
+    have sent beside the recorded ones (:func:`bulletform.evaluation.replay.replay`)."""
+    from bulletform.evaluation.replay import replay as _replay
+
+    return _replay(bag, policy, **kwargs)
+
+
+__all__ = ["load_policy", "replay", "ENV_IDS", "__version__"]

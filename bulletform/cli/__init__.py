@@ -16,6 +16,7 @@ COMMANDS = {
     "compare": ("bulletform.cli.compare", "evaluation folders side by side on shared starts"),
     "bench": ("bulletform.cli.bench", "performance figures into bench/results.json"),
     "ship": ("bulletform.cli.ship", "copy a trained run's policy into the package"),
+    "replay": ("bulletform.cli.replay", "a policy on a rosbag2 bag's recorded scans"),
 }
 
 
