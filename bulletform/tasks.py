@@ -66,6 +66,17 @@ class Task:
         edges, targets = self.target_edges(p, gabriel)
         return float(np.mean(edge_error(p, edges, targets)) / self.reference_length)
 
+    def robot_errors(self, positions: np.ndarray, gabriel: np.ndarray | None = None) -> np.ndarray:
+        """``(N,)``: each robot's share of the formation error, the mean of ``E_ij`` over the
+        target edges it is an end of, divided by the reference length (0 for a robot on none)."""
+        p = check_team(positions)
+        edges, targets = self.target_edges(p, gabriel)
+        err = edge_error(p, edges, targets) / self.reference_length
+        n = len(p)
+        total = np.bincount(edges.ravel(), np.repeat(err, 2), minlength=n) if len(edges) else 0.0
+        count = np.bincount(edges.ravel(), minlength=n) if len(edges) else np.zeros(n)
+        return np.where(count > 0, total / np.maximum(count, 1), 0.0)
+
     def make_expert(self, max_wheel_speed: float):
         raise NotImplementedError
 

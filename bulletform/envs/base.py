@@ -11,16 +11,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.utils.seeding import np_random
 
-from bulletform.constants import (
-    DT_S,
-    FOOTPRINT_RADIUS_M,
-    MAX_WHEEL_SPEED_MPS,
-)
+from bulletform.constants import DT_S, FOOTPRINT_RADIUS_M, MAX_WHEEL_SPEED_MPS
 from bulletform.envs.layers import Layers, episode_layers, observation_space, sensor_config
 from bulletform.envs.observation import EdgeList, OccupancyMaps
 from bulletform.envs.starts import draw_start, start_radius_for
 from bulletform.impairments import Impairments
 from bulletform.occupancy import MAP_FRAMES, MAP_SIZE
+from bulletform.rewards import REWARDS, robot_rewards
 from bulletform.sim.lidar import Lidar, LidarConfig
 from bulletform.sim.world import PHYSICS_HZ, SOLVER_ITERATIONS, World
 from bulletform.tasks import Task
@@ -47,7 +44,10 @@ class FormationEnvBase(gym.Env):
         solver_iterations: int = SOLVER_ITERATIONS,
         map_frame: str = "body",
         impairments: Impairments | dict | None = None,
+        reward: str = "team",
     ):
+        if reward not in REWARDS:
+            raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
         if observe not in (True, False, "both"):
             raise ValueError(f"observe must be True, False or 'both', got {observe!r}")
         if map_frame not in MAP_FRAMES:
@@ -65,6 +65,7 @@ class FormationEnvBase(gym.Env):
         self.max_wheel_speed = max_wheel_speed  # m/s at action 1.0
         # False: skip the LIDAR (maps are all zero), e.g. for expert runs; "both": maps and returns
         self.observe = observe
+        self.reward = reward  # "team": -formation_error; "robot": also info["robot_reward"] (N,)
         self.start_radius = float(start_radius)  # m, radius of the random-start disc
         self.render_mode = render_mode
         self.render_size = render_size  # pixels of the square rgb_array image
@@ -223,6 +224,9 @@ class FormationEnvBase(gym.Env):
             "num_edges": len(edges),
             **layers.team.info(time_s),
         }
+        if self.reward == "robot":
+            present = layers.team.present
+            info["robot_reward"] = robot_rewards(self.task, pos, edges, self.landmark_mask, present)
         obs = {"occupancy": OccupancyMaps(maps, self._map_settings), "gso": gso}
         if points is not None:
             obs["points"], obs["point_count"] = points

@@ -31,7 +31,10 @@ class FormationEnv(FormationEnvBase):
 
     ## Rewards
     ``-formation_error`` where ``formation_error = E_g / d*`` (mean over Gabriel edges of
-    ``| |p_i - p_j| - d* |``, divided by d*).
+    ``| |p_i - p_j| - d* |``, divided by d*). With ``reward="robot"`` the reward is the same and
+    ``info["robot_reward"]`` (float32 (N,)) adds one per robot: minus the mean error of its own
+    Gabriel edges over d*, minus 1 at each step it touches another robot
+    (:func:`bulletform.rewards.robot_rewards`).
 
     ## Starting State
     Positions uniform in a disc of ``start_radius`` m, at least 0.65 m apart: by default 5 m (the
@@ -67,6 +70,7 @@ class FormationEnv(FormationEnvBase):
     or "paper", eq. (7) alone, :class:`~bulletform.experts.TriangulationExpert`, which stalls in
     lattice defects from about 12 robots on, ``docs/experiments.md``; or "switched", eq. (7) up to
     9 mobile robots and the lattice expert above, ``tasks.SWITCH_ABOVE``).
+    ``reward`` ("team"; or "robot", which adds ``info["robot_reward"]``, see Rewards).
     ``impairments`` (None; a dict or :class:`~bulletform.impairments.Impairments`): seeded faults
     drawn from a stream the env derives from its seed (``dead_rings``, ``spurious_rate``,
     ``map_latency_steps``, ``wheel_noise_std_mps``, ``wheel_bias_std_mps``, ``stops``; with

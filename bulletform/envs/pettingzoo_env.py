@@ -2,7 +2,8 @@
 
 Agents ``robot_0 … robot_{M-1}`` are the mobile robots. Each agent observes its own occupancy map
 and its row of the GSO (over all N robots, landmarks included); it acts with its own ``[u_L, u_R]``.
-Every agent gets the team reward ``-formation_error``. With impaired communication its
+Every agent gets the team reward ``-formation_error``; with ``reward="robot"`` (an env keyword)
+each gets its own, ``info["robot_reward"][i]`` (:func:`bulletform.rewards.robot_rewards`). With impaired communication its
 observation also holds ``message_age_row`` (how old the newest message it holds from each robot
 is, -1 = none). Its info holds its ``expert_action``, the team's ``formation_error`` (E_g/d*), its
 true ``position`` (m) and ``heading`` (rad) and, when the env reports them (impairments), whether
@@ -103,7 +104,11 @@ class FormationParallelEnv(ParallelEnv):
         self._steps += 1
         trunc = self._steps >= self.max_steps
         out = self._split(obs)
-        rewards = {a: float(reward) for a in self.agents}
+        own = info.get("robot_reward")  # reward="robot": each agent its own
+        rewards = {
+            a: float(reward if own is None else own[i])
+            for a, i in zip(self.agents, self.mobile, strict=True)
+        }
         infos = self._infos(info)
         terms = {a: False for a in self.agents}
         truncs = {a: trunc for a in self.agents}
