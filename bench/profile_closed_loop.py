@@ -1,74 +1,52 @@
-"""Where a closed-loop step goes: the shipped triangulation policy (or the expert, LIDAR off) for
-``--steps`` steps at ``--num-robots``, with each stage timed (LIDAR maps, physics, policy,
+"""Where a closed-loop step goes: the shipped triangulation policy (``learned``), the expert with
+the LIDAR on (``lidar``: ``env.step`` as a user stepping the env meets it) or off (``expert``)
+for ``--steps`` steps at ``--num-robots``, with each stage timed (LIDAR maps, physics, policy,
 Gabriel graph and expert, the rest) and the functions taking the most time of their own under
-cProfile. ``--lidar-source FILE`` swaps in another lidar.py for a before/after (e.g.
-``git show 955ce70:bulletform/sim/lidar.py > /tmp/old_lidar.py``).
+cProfile.
 
     python bench/profile_closed_loop.py --num-robots 20 > bench/profile_closed_loop_n20.txt
+    python bench/profile_closed_loop.py --controller lidar --num-robots 5 > bench/profile_env_step_n5.txt
 """
 
 import argparse
 import cProfile
-import importlib.util
-import inspect
 import io
 import os
 import pstats
-import sys
 import time
 
 import torch
 
 from bulletform.cli.bench import _time_calls
 from bulletform.envs import FormationEnv
-from bulletform.envs import base as env_base
+from bulletform.envs import layers as env_layers
 from bulletform.machine import cpu_isa, cpu_model
 from bulletform.policy.checkpoint import load_policy
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 ap.add_argument("--num-robots", type=int, default=20, help="team size (default 20)")
 ap.add_argument("--steps", type=int, default=100, help="profiled control steps (default 100)")
-ap.add_argument("--controller", choices=["learned", "expert"], default="learned")
-ap.add_argument("--lidar-source", default=None, help="path of an older bulletform/sim/lidar.py")
+ap.add_argument("--controller", choices=["learned", "lidar", "expert"], default="learned")
 ap.add_argument("--top", type=int, default=25, help="cProfile rows to print")
 args = ap.parse_args()
 if args.num_robots < 2 or args.steps < 1:
     ap.error("--num-robots must be >= 2 and --steps >= 1")
 
 learned = args.controller == "learned"
-env = FormationEnv(num_robots=args.num_robots, observe=learned, expert="paper")
-if args.lidar_source:
-    spec = importlib.util.spec_from_file_location("other_lidar", args.lidar_source)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["other_lidar"] = mod
-    spec.loader.exec_module(mod)
-    other = mod.Lidar(mod.LidarConfig())
-    takes_boxes = "boxes" in inspect.signature(other.occupancy_maps).parameters
-
-    class _Adapter:  # versions before 955ce70 took no bounding boxes
-        config = other.config
-
-        def occupancy_maps(self, client, pos, head, rng, ground, boxes=None):
-            extra = (boxes,) if takes_boxes else ()
-            return other.occupancy_maps(client, pos, head, rng, ground, *extra)
-
-        def prefetch_draws(self, rng, n):
-            pass
-
-    env.lidar = _Adapter()
+env = FormationEnv(num_robots=args.num_robots, observe=args.controller != "expert", expert="paper")
 policy = load_policy("triangulation", fast=True) if learned else None
 obs, info = env.reset(seed=0)
 for _ in range(10):  # warm up (numba, torch kernels)
     obs, _, _, _, info = env.step(policy.act(obs) if learned else info["expert_action"])
 
 stages = {
-    "LIDAR maps": _time_calls(env.lidar, "occupancy_maps"),
+    "LIDAR maps (Lidar.maps)": _time_calls(env.lidar, "maps"),
     "physics (World.step)": _time_calls(env.world, "step"),
     "poses (World.poses)": _time_calls(env.world, "poses"),
     "wheel commands": _time_calls(env.world, "set_wheel_speeds"),
     "expert labels": _time_calls(env, "expert"),
 }
-stages["Gabriel graph"] = _time_calls(env_base, "gabriel_edges")  # what _observe calls
+stages["Gabriel graph"] = _time_calls(env_layers, "gabriel_edges")  # what the team layer calls
 if learned:
     stages["policy (Policy.act)"] = _time_calls(policy, "act")
 prof = cProfile.Profile()
@@ -87,7 +65,7 @@ print(
 )
 print(
     f"CPU: {cpu_model()} / {cpu_isa()}, {os.cpu_count()} cores, torch threads "
-    f"{torch.get_num_threads()}; lidar: {args.lidar_source or 'current'}"
+    f"{torch.get_num_threads()}"
 )
 print()
 print("| stage | ms per step | share |")
