@@ -144,3 +144,16 @@ def test_a_label_that_held_two_networks_is_named(tmp_path):
     text = compare([Source(a), Source(b)])
     assert "rows of weights aaaaaaaa... were replaced by later rows of bbbbbbbb..." in text
     assert "| 1 | 4.00 | 6.00 |" in text
+
+
+def test_group_title_names_faults_and_start_apart():
+    from bulletform.evaluation.compare import _group_title
+
+    noisy = '{"lidar_noise_std_m": 0.2}'
+    assert _group_title(("triangulation", 5, 30.0, 0.0, "|start-lattice")) == (
+        "triangulation, N = 5, 30 s, start lattice"
+    )
+    assert _group_title(("triangulation", 9, 60.0, 0.0, noisy + "|start-lattice")).endswith(
+        f"impairments `{noisy}`, start lattice"
+    )
+    assert _group_title(("triangulation", 9, 60.0, 0.0, noisy)).endswith(f"`{noisy}`")

@@ -168,7 +168,9 @@ def _group_title(group: tuple) -> str:
     title = f"{task}" + (f", N = {n}" if TASKS[task].team_size is None else "")
     title += f", {duration:g} s"
     title += f", expert for the first {handover:g} s" if handover else ""
-    return title + (f", impairments `{impairments}`" if impairments else "")
+    faults, _, start = impairments.partition("|start-")  # the start rides on the key's last part
+    title += f", impairments `{faults}`" if faults else ""
+    return title + (f", start {start}" if start else "")
 
 
 def _differences(rows: list[dict], label: str) -> list[str]:
