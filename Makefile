@@ -1,7 +1,7 @@
 # bulletform: every target installs into .venv first if needed.
 PY      := .venv/bin/python
 THREADS ?= 2
-EXTRAS  ?= dev,pettingzoo,ray,ros
+EXTRAS  ?= dev,pettingzoo,ray,ros,marl
 comma   := ,
 # one stamp per set of extras, so `make install EXTRAS=...` installs what it is asked for
 STAMP   := .venv/.installed-$(subst $(comma),-,$(EXTRAS))

@@ -13,6 +13,7 @@ ALLOWED = {  # floor -> the floors it may import (itself included), docs/design.
     "envs": {"envs", "sim", TOP},
     "ros": {"ros", TOP},
     "wrappers": {"wrappers", "ros", "envs", "sim", TOP},
+    "marl": {"marl", "envs", "sim", TOP},
     "policy": {"policy", TOP},
     "evaluation": {"evaluation", "wrappers", "ros", "envs", "sim", "policy", TOP},
     "learning": {"learning", "evaluation", "wrappers", "ros", "envs", "sim", "policy", TOP},
