@@ -934,3 +934,38 @@ def test_the_early_stop_window_is_the_mean_of_the_last_20_s_by_brute_force():
     for k, (t, v) in enumerate(zip(times, values, strict=True)):
         inside = times[: k + 1] >= t - 20.0 - 1e-9
         assert window.add(t, v) == pytest.approx(values[: k + 1][inside].mean(), abs=1e-12)
+
+
+def test_lattice_start_share_starts_on_an_exact_triangulation(tmp_path):
+    """share 1: every episode on the lattice patch (every Gabriel edge at d*, by hand); share 0:
+    the seed's random start; about half with 0.5; the same episode the same start (resume)."""
+    from bulletform.graph import gabriel_edges
+
+    sets = ["threads=1", "seed=3", "eval_trials=0", "num_robots=6"]
+    every = DaggerTrainer(load_config(SMOKE, sets + ["lattice_start_share=1"]), tmp_path / "all")
+    half = DaggerTrainer(load_config(SMOKE, sets + ["lattice_start_share=0.5"]), tmp_path / "half")
+    plain = DaggerTrainer(load_config(SMOKE, sets), tmp_path / "plain")
+    try:
+        on_lattice = 0
+        for e in range(1, 11):
+            _, a = every.start(e)
+            p = a["positions"]
+            d = np.linalg.norm(p[gabriel_edges(p)[:, 0]] - p[gabriel_edges(p)[:, 1]], axis=1)
+            np.testing.assert_allclose(d, 2.0, atol=2e-3)  # settled by under a millimetre each
+            _, h = half.start(e)
+            _, r = plain.start(e)
+            assert a["formation_error"] < 1e-3 < r["formation_error"]
+            same = np.allclose(h["positions"], p, atol=1e-9)
+            assert same or np.allclose(h["positions"], r["positions"], atol=1e-9)
+            on_lattice += same
+            assert np.allclose(every.start(e)[1]["positions"], p)
+        assert 0 < on_lattice < 10
+    finally:
+        for t in (every, half, plain):
+            t.close()
+
+
+@pytest.mark.parametrize("bad", ["lattice_start_share=1.5", "task=line,lattice_start_share=0.5"])
+def test_lattice_start_share_is_checked(bad):
+    with pytest.raises(ValueError, match="lattice_start_share"):
+        load_config(SMOKE, bad.split(","))

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from bulletform.envs.factory import make_env
+from bulletform.lattice import lattice_patch
 from bulletform.learning.config import TrainConfig
 from bulletform.occupancy import blind_robots, landmarks_in_view
 from bulletform.policy.fast import FastPolicy
@@ -129,11 +130,16 @@ class Collector:
         ``hidden_start_share`` (``blind_start_share``) of the episodes (one coin of its own per
         episode, so resume sees the same starts), the first start in a fixed sequence of seeds
         derived from the episode's that hides some landmark from every mobile robot's map (that
-        leaves some mobile robot's map without any other robot)."""
+        leaves some mobile robot's map without any other robot). A share ``lattice_start_share``
+        (a coin of its own) starts on an exact triangular lattice patch instead."""
         cfg = self.cfg.at(episode)  # the settings of the episode's stage
         seed = episode_seed(cfg.seed, episode)
         env = self.env_of(cfg.episode_num_robots(episode), cfg.expert)
-        options = {"impairments": cfg.episode_impairments(episode)} if cfg.impairments else None
+        options = {"impairments": cfg.episode_impairments(episode)} if cfg.impairments else {}
+        if np.random.default_rng([cfg.seed, episode, 2]).random() < cfg.lattice_start_share:
+            options["positions"] = lattice_patch(env.num_robots, env.d_star)
+            return env.reset(seed=seed, options=options)
+        options = options or None
         obs, info = env.reset(seed=seed, options=options)
         coin = np.random.default_rng([cfg.seed, episode, 1]).random()
         if coin < cfg.hidden_start_share:

@@ -131,6 +131,10 @@ class TrainConfig:
     """share of episodes whose random start is redrawn until some mobile robot's map holds no
     other robot and no landmark at t = 0 (``occupancy.blind_robots``; about 4 % of the line's
     random starts); 0 = the paper. Its coin is the hidden-start one: hidden + blind <= 1"""
+    lattice_start_share: float = 0.0
+    """share of triangulation episodes (a coin of their own) that start on an exact triangular
+    lattice patch of spacing d* (``lattice.lattice_patch``, the hold row's start; headings from
+    the episode's seed): data of a formed team that the learner must hold; 0 = the paper"""
     mirror_augment: bool = False
     """mirror each mini-batch team with probability 1/2 (maps' columns reversed, left and right
     wheel speeds swapped): the sensing, tasks and expert are mirror-symmetric (``test_env``), so
@@ -234,6 +238,8 @@ class TrainConfig:
             ),
             "blind_start_share": 0.0 <= self.blind_start_share
             and self.hidden_start_share + self.blind_start_share <= 1.0,
+            "lattice_start_share": 0.0 <= self.lattice_start_share <= 1.0
+            and (self.lattice_start_share == 0.0 or (task is not None and task.team_size is None)),
             "gnn_hops": 0 <= self.gnn_hops <= 4,
             "gnn_aggregation": self.gnn_aggregation in AGGREGATIONS,
             "episodes_per_round": self.episodes_per_round >= 1,
