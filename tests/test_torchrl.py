@@ -50,3 +50,41 @@ def test_k_worlds_in_one_process_and_own_rewards():
     env.close()
     with pytest.raises(ValueError, match="num_envs"):
         make_torchrl_env(num_envs=0)
+
+
+@pytest.mark.slow
+def test_benchmarl_runs_ippo_on_the_triangulation(tmp_path):
+    """Two IPPO iterations (200 frames) of BenchMARL on the formation task: the plumbing works,
+    the per-robot reward reaches the learner, the frames are counted."""
+    pytest.importorskip("benchmarl")
+    from benchmarl.algorithms import IppoConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import CnnConfig
+
+    from bulletform.marl.benchmarl_task import BulletformTask
+
+    task = BulletformTask.TRIANGULATION.get_task(
+        config={"num_robots": 4, "max_steps": 50, "reward": "robot"}
+    )
+    cfg = ExperimentConfig.get_from_yaml()
+    cfg.max_n_frames, cfg.on_policy_collected_frames_per_batch = 200, 100
+    cfg.on_policy_n_envs_per_worker, cfg.on_policy_n_minibatch_iters = 1, 1
+    cfg.on_policy_minibatch_size = 50
+    cfg.evaluation, cfg.loggers, cfg.create_json, cfg.checkpoint_at_end = False, [], False, False
+    cfg.save_folder = str(tmp_path)
+    cfg.sampling_device = cfg.train_device = "cpu"
+    cnn = CnnConfig.get_from_yaml()  # strided, so the flattened map stays small (32 x 5 x 5)
+    cnn.cnn_num_cells, cnn.cnn_kernel_sizes, cnn.cnn_strides = [16, 32, 32], [8, 4, 3], [4, 2, 2]
+    cnn.cnn_paddings, cnn.mlp_num_cells = [0, 0, 0], [64]
+    exp = Experiment(
+        task=task,
+        algorithm_config=IppoConfig.get_from_yaml(),
+        model_config=cnn,
+        critic_model_config=cnn,
+        seed=0,
+        config=cfg,
+    )
+    assert exp.group_map == {"robots": ["robot_0", "robot_1", "robot_2", "robot_3"]}
+    assert exp.observation_spec["robots", "observation", "occupancy"].shape == (4, 100, 100, 1)
+    exp.run()
+    assert exp.total_frames == 200

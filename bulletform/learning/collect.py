@@ -135,11 +135,11 @@ class Collector:
         cfg = self.cfg.at(episode)  # the settings of the episode's stage
         seed = episode_seed(cfg.seed, episode)
         env = self.env_of(cfg.episode_num_robots(episode), cfg.expert)
-        options = {"impairments": cfg.episode_impairments(episode)} if cfg.impairments else {}
+        faults = {"impairments": cfg.episode_impairments(episode)} if cfg.impairments else {}
         if np.random.default_rng([cfg.seed, episode, 2]).random() < cfg.lattice_start_share:
-            options["positions"] = lattice_patch(env.num_robots, env.d_star)
-            return env.reset(seed=seed, options=options)
-        options = options or None
+            lattice = lattice_patch(env.num_robots, env.d_star)
+            return env.reset(seed=seed, options={**faults, "positions": lattice})
+        options = faults or None
         obs, info = env.reset(seed=seed, options=options)
         coin = np.random.default_rng([cfg.seed, episode, 1]).random()
         if coin < cfg.hidden_start_share:
