@@ -328,3 +328,15 @@ def test_the_recording_manuals_snippet_runs(tmp_path, monkeypatch):
     exec(compile(code.replace("range(200)", "range(5)"), "recording.md", "exec"), {})
     msgs, _ = read(tmp_path / "bags" / "run1" / "episode_0000")
     assert len(msgs["/tf"]) == 6
+
+
+def test_a_bad_action_gets_the_envs_error_and_writes_nothing(tmp_path):
+    env = RecordRosbag(
+        gym.make("bulletform/Formation-v0", num_robots=N, observe="both"), tmp_path / "b"
+    )
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((N + 1, 2)))
+    env.close()
+    msgs, _ = read(tmp_path / "b" / "episode_0000")
+    assert len(msgs["/tf"]) == 1 and "/robot_0/cmd_wheels" not in msgs

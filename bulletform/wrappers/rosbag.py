@@ -70,9 +70,9 @@ class RecordRosbag(gym.Wrapper):
         if self._bag is None:
             raise RuntimeError("call reset() before step()")
         base = self.base
+        obs, reward, terminated, truncated, info = self.env.step(action)  # checks the action
         wheels = np.clip(np.asarray(action, np.float64), -1.0, 1.0) * base.max_wheel_speed
         wheels[base.landmark_mask] = 0.0
-        obs, reward, terminated, truncated, info = self.env.step(action)
         self._write_state(*self._pending, wheels)
         self._pending = (obs, info)
         return obs, reward, terminated, truncated, info
