@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from bulletform.constants import MAX_WHEEL_SPEED_MPS
-from bulletform.graph import gabriel_edges
-from bulletform.occupancy import MAP_SIZE, RESOLUTION_M, occupancy_maps
+from bulletform.graph import graph_shift_operator
 from bulletform.ros.read import POINTS_TOPIC, BagScans, read_bag
+from bulletform.sim.lidar import Scan
 
 
 @dataclass
@@ -50,11 +50,10 @@ class Replay:
 
 def maps_of(points: list[np.ndarray]) -> np.ndarray:
     """``uint8 (N, 100, 100)``: each robot's map from its body-frame returns, binned as the env
-    bins them (:func:`bulletform.occupancy.occupancy_maps`)."""
-    n = len(points)
-    xy = np.concatenate([p[:, :2] for p in points]) if n else np.zeros((0, 2))
-    owner = np.repeat(np.arange(n), [len(p) for p in points])
-    return occupancy_maps(xy, owner, n, MAP_SIZE, RESOLUTION_M)
+    bins them (:meth:`bulletform.sim.lidar.Scan.maps`)."""
+    owner = np.repeat(np.arange(len(points)), [len(p) for p in points])
+    xyz = np.concatenate(points) if points else np.zeros((0, 3))
+    return Scan(points=xyz, owner=owner, num_robots=len(points)).maps()
 
 
 def replay(
@@ -83,9 +82,7 @@ def replay(
     n = scans.positions.shape[1]
     actions = np.zeros((len(scans.times_s), n, 2), np.float32)
     for k in range(len(scans.times_s)):
-        gso = np.zeros((n, n), np.float32)
-        e = gabriel_edges(scans.positions[k])
-        gso[e[:, 0], e[:, 1]] = gso[e[:, 1], e[:, 0]] = 1.0
+        gso = graph_shift_operator(scans.positions[k])
         obs = {"occupancy": OccupancyMaps(maps_of(scans.points[k]), settings), "gso": gso}
         actions[k] = np.clip(pol.act(obs), -1.0, 1.0)  # what the env would send
     return Replay(scans.times_s, actions, scans.recorded_mps / max_wheel_speed, name)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from bulletform.constants import WHEEL_SEPARATION_M
 
@@ -64,15 +65,8 @@ def cloud_xyz(msg) -> np.ndarray:
 
 
 def _rotation(q) -> np.ndarray:
-    """3 × 3 rotation of a unit quaternion (x, y, z, w)."""
-    x, y, z, w = q.x, q.y, q.z, q.w
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """3 × 3 rotation of a quaternion message (x, y, z, w)."""
+    return Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
 
 
 def body_points(xyz_sensor: np.ndarray, rotation: np.ndarray, mount: np.ndarray) -> np.ndarray:
@@ -107,8 +101,13 @@ class _Poses:
         return self.values[key][k]
 
 
+def _indexed(template: str) -> str:
+    """A regular expression for ``template`` (e.g. ``/robot_{i}/points``), ``{i}`` a captured index."""
+    return re.escape(template).replace(r"\{i\}", r"(\d+)")
+
+
 def _robots(topics: dict, points_topic: str) -> list[int]:
-    pattern = re.escape(points_topic).replace(r"\{i\}", r"(\d+)")
+    pattern = _indexed(points_topic)
     found = sorted(int(m.group(1)) for t in topics if (m := re.fullmatch(pattern, t)))
     if not found:
         raise ValueError(
@@ -151,9 +150,7 @@ def read_bag(
                 f"/tf has no {world_frame} -> {bases[i]} transform, but the bag has "
                 f"{points_topic.format(i=i)}: the clouds and /tf name different robots"
             )
-    extra = sorted(
-        c for c in posed if re.fullmatch(re.escape(base_frame).replace(r"\{i\}", r"\d+"), c)
-    )
+    extra = sorted(c for c in posed if re.fullmatch(_indexed(base_frame), c))
     if len(extra) != len(robots):
         raise ValueError(
             f"/tf poses {len(extra)} robots ({', '.join(extra)}), but the bag has point clouds "

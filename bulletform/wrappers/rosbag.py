@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -56,8 +57,6 @@ class RecordRosbag(gym.Wrapper):
         obs, info = self.env.reset(**kwargs)
         if not self._made_folder:
             if self.folder.exists():  # overwrite was asked for
-                import shutil
-
                 shutil.rmtree(self.folder)
             self.folder.mkdir(parents=True)
             self._made_folder = True
@@ -137,17 +136,10 @@ class RecordRosbag(gym.Wrapper):
 
     def _edge_errors(self, pos: np.ndarray, edges: np.ndarray) -> np.ndarray:
         """Each Gabriel edge's error (m) if it is one of the task's target edges, else NaN."""
-        task = self.base.task
-        targets, lengths = task.target_edges(pos, edges)
-        length_of = {
-            tuple(sorted(e)): d for e, d in zip(np.asarray(targets).tolist(), lengths, strict=True)
-        }
-        out = np.full(len(edges), np.nan)
-        for k, e in enumerate(edges.tolist()):
-            d = length_of.get(tuple(sorted(e)))
-            if d is not None:
-                out[k] = edge_error(pos, edges[k : k + 1], d)[0]
-        return out
+        targets, lengths = self.base.task.target_edges(pos, edges)
+        length_of = dict(zip(map(frozenset, np.asarray(targets).tolist()), lengths, strict=True))
+        target = [length_of.get(frozenset(e), np.nan) for e in edges.tolist()]
+        return edge_error(pos, edges, np.asarray(target, float))
 
     def _finish(self) -> None:
         """Write the episode's last state (it has no command) and close its bag."""
