@@ -66,7 +66,7 @@ def test_rows_pair_by_start_latest_row_wins_and_cut_lines_are_skipped(tmp_path):
     )
     rows = load_rows(Source(a))
     assert sorted(k[2] for k in rows) == [1, 2, 3]
-    assert rows[("triangulation", 9, 2, 60.0, 0.0, "")]["group_error"] == 0.08
+    assert rows[("triangulation", 9, 2, 60.0, 0.0, "", "")]["group_error"] == 0.08
     text = compare([Source(a), Source(b)])
     assert "N = 9, 60 s: 2 starts" in text  # seeds 1 and 2 only
     # A: 5 and 8 % -> median 6.5; B: 6 and 7 % -> median 6.5, lower on seed 2, higher on seed 1
@@ -147,13 +147,14 @@ def test_a_label_that_held_two_networks_is_named(tmp_path):
 
 
 def test_group_title_names_faults_and_start_apart():
+    # a group: task, N, duration, hand-over, impairments, start
     from bulletform.evaluation.compare import _group_title
 
     noisy = '{"lidar_noise_std_m": 0.2}'
-    assert _group_title(("triangulation", 5, 30.0, 0.0, "|start-lattice")) == (
+    assert _group_title(("triangulation", 5, 30.0, 0.0, "", "lattice")) == (
         "triangulation, N = 5, 30 s, start lattice"
     )
-    assert _group_title(("triangulation", 9, 60.0, 0.0, noisy + "|start-lattice")).endswith(
+    assert _group_title(("triangulation", 9, 60.0, 0.0, noisy, "lattice")).endswith(
         f"impairments `{noisy}`, start lattice"
     )
-    assert _group_title(("triangulation", 9, 60.0, 0.0, noisy)).endswith(f"`{noisy}`")
+    assert _group_title(("triangulation", 9, 60.0, 0.0, noisy, "")).endswith(f"`{noisy}`")

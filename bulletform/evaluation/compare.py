@@ -38,15 +38,17 @@ class Source:
 
 
 def start_key(row: dict) -> tuple:
-    """What makes two rows the same start: task, team size, seed, duration (s), hand-over (s) and
-    the impairments (their JSON as the row records it; "" = none)."""
+    """What makes two rows the same start: task, team size, seed, duration (s), hand-over (s),
+    the impairments (their JSON as the row records it; "" = none) and the start ("" = the seed's
+    random start, "lattice" = the hold row's)."""
     return (
         row["task"],
         row.get("num_robots"),
         int(row["seed"]),
         float(row["duration_s"]),
         float(row.get("handover_s") or 0.0),
-        str(row.get("impairments") or "") + (f"|start-{row['start']}" if row.get("start") else ""),
+        str(row.get("impairments") or ""),
+        str(row.get("start") or ""),
     )
 
 
@@ -153,23 +155,22 @@ def summarise(errors_pct: list[float], successes: list[bool]) -> Summary:
 
 
 def paired_groups(tables: list[dict[tuple, dict]]) -> dict[tuple, list[tuple]]:
-    """(task, team size, duration, hand-over, impairments) -> the sorted start keys every source
-    has."""
+    """(task, team size, duration, hand-over, impairments, start) -> the sorted start keys every
+    source has."""
     common = set(tables[0]).intersection(*tables[1:])
     groups: dict[tuple, list[tuple]] = {}
-    for key in sorted(common, key=lambda k: (k[0], k[1] or 0, k[3], k[4], k[5], k[2])):
-        task, n, seed, duration, handover, impairments = key
-        groups.setdefault((task, n, duration, handover, impairments), []).append(key)
+    for key in sorted(common, key=lambda k: (k[0], k[1] or 0, k[3], k[4], k[5], k[6], k[2])):
+        task, n, seed, duration, handover, impairments, start = key
+        groups.setdefault((task, n, duration, handover, impairments, start), []).append(key)
     return groups
 
 
 def _group_title(group: tuple) -> str:
-    task, n, duration, handover, impairments = group
+    task, n, duration, handover, impairments, start = group
     title = f"{task}" + (f", N = {n}" if TASKS[task].team_size is None else "")
     title += f", {duration:g} s"
     title += f", expert for the first {handover:g} s" if handover else ""
-    faults, _, start = impairments.partition("|start-")  # the start rides on the key's last part
-    title += f", impairments `{faults}`" if faults else ""
+    title += f", impairments `{impairments}`" if impairments else ""
     return title + (f", start {start}" if start else "")
 
 
