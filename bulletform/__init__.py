@@ -1,21 +1,27 @@
 """bulletform: realistic-sensor multi-robot formation simulator and learned GNN formation control.
 
 Importing registers ``bulletform/Formation-v0``, ``bulletform/LineFormation-v0`` and
-``bulletform/CircleFormation-v0`` with Gymnasium.
+``bulletform/CircleFormation-v0`` with Gymnasium, each with a native vector env (``gymnasium.make_vec(...,
+vectorization_mode="vector_entry_point")``: K worlds in this process).
 """
 
 from gymnasium.envs.registration import register, registry
 
 __version__ = "0.1.0"
 
-_ENVS = {
-    "bulletform/Formation-v0": "bulletform.envs.formation:FormationEnv",
-    "bulletform/LineFormation-v0": "bulletform.envs.line:LineFormationEnv",
-    "bulletform/CircleFormation-v0": "bulletform.envs.circle:CircleFormationEnv",
+_ENVS = {  # id: (entry point, vector entry point: K worlds in one process)
+    "bulletform/Formation-v0": ("formation:FormationEnv", "vector:formation_vector"),
+    "bulletform/LineFormation-v0": ("line:LineFormationEnv", "vector:line_vector"),
+    "bulletform/CircleFormation-v0": ("circle:CircleFormationEnv", "vector:circle_vector"),
 }
-for _id, _entry in _ENVS.items():
+for _id, (_entry, _vector) in _ENVS.items():
     if _id not in registry:
-        register(id=_id, entry_point=_entry, max_episode_steps=1200)
+        register(
+            id=_id,
+            entry_point=f"bulletform.envs.{_entry}",
+            vector_entry_point=f"bulletform.envs.{_vector}",
+            max_episode_steps=1200,
+        )
 
 ENV_IDS = {
     "triangulation": "bulletform/Formation-v0",

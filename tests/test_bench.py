@@ -18,6 +18,7 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
             ["--out", str(out), "--reps", "1", "--steps", "2", "--loop-repeats", "2"]
             + ["--loop-sizes", "5", "20"]  # the closed loop's keys at two sizes (N = 50 costs 15 s)
             + ["--dataset-records", "40", "--dataset-batches", "3"]
+            + ["--vector-sizes", "1", "2", "--vector-steps", "2"]
             + ["--training-updates", "2", "--training-quick"]
         )
         == 0
@@ -27,6 +28,11 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
         rec = res["recording"][n]
         assert rec["recorded_step_ms"] > 0 and rec["plain_step_ms"] > 0
         assert rec["bag_mb_per_sim_minute"] > 0
+    vec = res["vector_env"]  # team steps per second per K and vector mode
+    assert set(vec) == {"1", "2"}
+    for r in vec.values():
+        assert min(r["sync"], r["async"], r["native"]) > 0
+        assert r["native_over_sync"] == r["native"] / r["sync"]
     lidar = res["lidar"]
     for key in (
         "maps_per_s",
@@ -94,3 +100,4 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "closed loop N=20" in printed and "data set 40 snapshots" in printed
     assert "learner updates/s (fast/plain)" in printed
+    assert "vector env K=2 N=5 (native)" in printed

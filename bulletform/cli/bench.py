@@ -187,6 +187,42 @@ def bench_env_step(steps: int) -> dict:
     return out
 
 
+def bench_vector_env(steps: int, sizes=(1, 4, 16), n: int = 5) -> dict:
+    """Team steps per second of K worlds at N = ``n`` (LIDAR on, expert actions) through
+    Gymnasium's sync and async vector envs and the native one (``vector_entry_point``), each
+    timed over ``steps`` vector steps after two; the modes of one K run in turn."""
+    import gymnasium as gym
+
+    import bulletform  # noqa: F401  (registers the envs)
+
+    out = {}
+    for k in sizes:
+        row = {}
+        for mode in ("sync", "async", "vector_entry_point"):
+            vec = gym.make_vec(
+                "bulletform/Formation-v0",
+                num_envs=k,
+                vectorization_mode=mode,
+                num_robots=n,
+                expert="paper",
+            )
+            try:
+                _, info = vec.reset(seed=0)
+                for _ in range(2):
+                    info = vec.step(info["expert_action"])[4]
+                t = time.perf_counter()
+                for _ in range(steps):
+                    info = vec.step(info["expert_action"])[4]
+                row["native" if mode == "vector_entry_point" else mode] = (
+                    k * steps / (time.perf_counter() - t)
+                )
+            finally:
+                vec.close()
+        row["native_over_sync"] = row["native"] / row["sync"]
+        out[str(k)] = row
+    return out
+
+
 def bench_recording(steps: int, sizes=(5, 20)) -> dict:
     """The cost of :class:`~bulletform.wrappers.RecordRosbag` (``every=1``): median ms per step
     of the same episode (expert actions) recorded, not recorded (``observe="both"``, as the
@@ -389,6 +425,7 @@ def bench_training(updates: int = 50, quick: bool = False) -> dict:
 SECTIONS = (
     "lidar",
     "env_step",
+    "vector_env",
     "recording",
     "gabriel",
     "policy",
@@ -431,6 +468,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="team sizes of the closed-loop section (default 5 9 20 50)",
     )
     ap.add_argument(
+        "--vector-sizes",
+        type=int,
+        nargs="+",
+        default=[1, 4, 16],
+        help="worlds K of the vector-env section (N = 5; default 1 4 16)",
+    )
+    ap.add_argument(
+        "--vector-steps", type=int, default=30, help="vector steps timed per K and mode"
+    )
+    ap.add_argument(
         "--dataset-records",
         type=int,
         default=800_000,
@@ -467,6 +514,7 @@ def main(argv=None) -> int:
     if args.quick:
         args.reps, args.steps, args.loop_repeats, args.loop_sizes = 1, 20, 1, [5]
         args.dataset_records, args.dataset_batches = 4_000, 20
+        args.vector_sizes, args.vector_steps = [1, 4], 5
         args.training_updates, args.training_quick = 2, True
     if args.out is None:
         args.out = "runs/bench-quick.json" if args.quick else "bench/results.json"
@@ -490,6 +538,7 @@ def main(argv=None) -> int:
     sections = {
         "lidar": lambda: bench_lidar(3 * args.reps),
         "env_step": lambda: bench_env_step(args.steps),
+        "vector_env": lambda: bench_vector_env(args.vector_steps, args.vector_sizes),
         "recording": lambda: bench_recording(args.steps, (5,) if args.quick else (5, 20)),
         "gabriel": lambda: bench_gabriel(args.reps),
         "policy": lambda: bench_policy(args.reps),
@@ -561,6 +610,7 @@ def _rows(res: dict) -> list[tuple[str, str, str]]:
     return [
         *_lidar_rows(res["lidar"]),
         *_env_step_rows(res["env_step"]),
+        *_vector_env_rows(res["vector_env"]),
         *_recording_rows(res["recording"]),
         *_gabriel_rows(res["gabriel"]),
         *_policy_rows(res["policy"]),
@@ -604,6 +654,19 @@ def _env_step_rows(steps: dict) -> list[tuple[str, str, str]]:
             f"{100 * r['ray_cast_share']:.0f} % in rayTestBatch",
         )
         for n, r in steps.items()
+    ]
+
+
+def _vector_env_rows(V: dict) -> list[tuple[str, str, str]]:
+    """Team steps per second of K worlds at N = 5 per vector mode."""
+    return [
+        (
+            f"vector env K={k} N=5 (native)",
+            f"{r['native']:.0f} team steps/s",
+            f"sync {r['sync']:.0f}, async {r['async']:.0f}; native / sync {r['native_over_sync']:.2f}",
+        )
+        for k, r in V.items()
+        if k.isdigit()
     ]
 
 
