@@ -969,3 +969,29 @@ def test_lattice_start_share_starts_on_an_exact_triangulation(tmp_path):
 def test_lattice_start_share_is_checked(bad):
     with pytest.raises(ValueError, match="lattice_start_share"):
         load_config(SMOKE, bad.split(","))
+
+
+def test_teacher_low_gain_scales_the_labels_of_a_formed_team(tmp_path):
+    """Eq. (7) is linear in K_c and a formed team's wheel speeds are far from saturation, so
+    below 5 % the labels with ``teacher_low_gain = 1`` are twice the paper's (K_c = 0.5)."""
+    sets = ["threads=1", "seed=3", "eval_trials=0", "lattice_start_share=1", "expert=paper"]
+    paper = DaggerTrainer(load_config(SMOKE, sets), tmp_path / "paper")
+    high = DaggerTrainer(load_config(SMOKE, sets + ["teacher_low_gain=1.0"]), tmp_path / "high")
+    try:
+        for e in (1, 2):
+            _, a = paper.start(e)
+            _, b = high.start(e)
+            assert a["formation_error"] < 0.05 and np.array_equal(a["positions"], b["positions"])
+            assert np.abs(a["expert_action"]).max() > 1e-5  # settled: not exactly on the lattice
+            np.testing.assert_allclose(
+                b["expert_action"], 2 * a["expert_action"], rtol=1e-5, atol=1e-8
+            )
+    finally:
+        paper.close()
+        high.close()
+
+
+@pytest.mark.parametrize("bad", ["teacher_low_gain=0", "task=line,teacher_low_gain=1.0"])
+def test_teacher_low_gain_is_checked(bad):
+    with pytest.raises(ValueError, match="teacher_low_gain"):
+        load_config(SMOKE, bad.split(","))

@@ -131,10 +131,13 @@ class Collector:
         episode, so resume sees the same starts), the first start in a fixed sequence of seeds
         derived from the episode's that hides some landmark from every mobile robot's map (that
         leaves some mobile robot's map without any other robot). A share ``lattice_start_share``
-        (a coin of its own) starts on an exact triangular lattice patch instead."""
+        (a coin of its own) starts on an exact triangular lattice patch instead. The teacher's
+        lowered gain is the stage's ``teacher_low_gain``."""
         cfg = self.cfg.at(episode)  # the settings of the episode's stage
         seed = episode_seed(cfg.seed, episode)
         env = self.env_of(cfg.episode_num_robots(episode), cfg.expert)
+        if hasattr(env.expert, "gain"):  # the labels' K_c once nearly formed (not the line's)
+            env.expert.gain.low = cfg.teacher_low_gain
         faults = {"impairments": cfg.episode_impairments(episode)} if cfg.impairments else {}
         if np.random.default_rng([cfg.seed, episode, 2]).random() < cfg.lattice_start_share:
             lattice = lattice_patch(env.num_robots, env.d_star)

@@ -16,6 +16,7 @@ from bulletform.tasks import TASKS
 
 STAGE_KEYS = (
     "lr",
+    "teacher_low_gain",
     "relative_loss_floor",
     "beta_start",
     "beta_decay",
@@ -131,6 +132,12 @@ class TrainConfig:
     """share of episodes whose random start is redrawn until some mobile robot's map holds no
     other robot and no landmark at t = 0 (``occupancy.blind_robots``; about 4 % of the line's
     random starts); 0 = the paper. Its coin is the hidden-start one: hidden + blind <= 1"""
+    teacher_low_gain: float = 0.5
+    """K_c of the teacher's labels once E_g/d* has dropped below 5 % in an episode (paper
+    section 4.3: 1, then lowered, to 0.5 here, so that the expert does not oscillate); a larger
+    value gives a nearly formed team's labels more restoring speed per metre of error, which
+    the learner's small errors then move the formation less against (triangulation and circle;
+    the line's expert has one gain). 0.5 = the paper's expert"""
     lattice_start_share: float = 0.0
     """share of triangulation episodes (a coin of their own) that start on an exact triangular
     lattice patch of spacing d* (``lattice.lattice_patch``, the hold row's start; headings from
@@ -238,6 +245,8 @@ class TrainConfig:
             ),
             "blind_start_share": 0.0 <= self.blind_start_share
             and self.hidden_start_share + self.blind_start_share <= 1.0,
+            "teacher_low_gain": self.teacher_low_gain > 0
+            and (self.teacher_low_gain == 0.5 or self.task != "line"),
             "lattice_start_share": 0.0 <= self.lattice_start_share <= 1.0
             and (self.lattice_start_share == 0.0 or (task is not None and task.team_size is None)),
             "gnn_hops": 0 <= self.gnn_hops <= 4,
