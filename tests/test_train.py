@@ -995,3 +995,28 @@ def test_teacher_low_gain_scales_the_labels_of_a_formed_team(tmp_path):
 def test_teacher_low_gain_is_checked(bad):
     with pytest.raises(ValueError, match="teacher_low_gain"):
         load_config(SMOKE, bad.split(","))
+
+
+def test_resume_takes_a_stage_that_has_not_begun(tmp_path):
+    """A stage may be added or changed on resume before its start (the run so far does not
+    depend on it); a change to a stage that has begun, or to the data set's team sizes, is
+    refused."""
+    from bulletform.recipes import read_recipe
+
+    def cfg(stages, episodes=2):
+        values = {**read_recipe(SMOKE), "threads": 1, "episodes": episodes, "stages": stages}
+        values["team_sizes"] = [4, 5]
+        return make_config(values)
+
+    first = [{"start": 2, "lr": 5e-5}]
+    train(cfg(first), tmp_path / "r")
+    later = first + [{"start": 3, "lr": 2e-5, "updates_per_episode": 3}]
+    train(cfg(later, 3), tmp_path / "r", resume=True)  # added before its start: taken
+    assert torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=True)["episode"] == 3
+    with pytest.raises(ValueError, match=r"differs from the run's in \['stages'\]"):
+        train(cfg([{"start": 2, "lr": 4e-5}, later[1]], 4), tmp_path / "r", resume=True)
+    with pytest.raises(ValueError, match=r"\['stages'\]"):  # the stage at 3 has begun by now
+        train(cfg(later[:1] + [{"start": 3, "lr": 3e-5}], 4), tmp_path / "r", resume=True)
+    with pytest.raises(ValueError, match=r"\['stages'\]"):  # a size the data set lacks
+        train(cfg(later + [{"start": 5, "team_sizes": [4, 6]}], 5), tmp_path / "r", resume=True)
+    train(cfg(later + [{"start": 5, "team_sizes": [5]}], 5), tmp_path / "r", resume=True)

@@ -235,6 +235,8 @@ class DaggerTrainer:
                 "workers",  # the same data for any number of workers
                 "ray_address",
             }
+            if "stages" in diff and self._only_later_stages_differ(saved, int(data["episode"])):
+                allowed.add("stages")
             if set(diff) - allowed:
                 raise ValueError(
                     f"--resume: config differs from the run's in {sorted(set(diff) - allowed)}"
@@ -244,6 +246,19 @@ class DaggerTrainer:
         self.episode = int(data["episode"])
         self.history = json.loads(data["history"])
         self._resume_count = int(data["dataset_count"])
+
+    def _only_later_stages_differ(self, saved: dict, done: int) -> bool:
+        """Whether the saved run's stages and this config's agree on every stage that has begun
+        by episode ``done`` (a stage may be added or changed on resume before its start) and
+        on the team sizes the data set holds."""
+        begun = lambda stages: [s for s in stages if s["start"] <= done]  # noqa: E731
+        mine = self.cfg.to_dict()["stages"]
+        sizes = list(
+            saved["team_sizes"]
+        )  # the data set's parts, in TrainConfig.all_team_sizes order
+        for stage in saved["stages"]:
+            sizes += [n for n in stage.get("team_sizes", ()) if n not in sizes]
+        return begun(saved["stages"]) == begun(mine) and tuple(sizes) == self.cfg.all_team_sizes()
 
     def _keep(self) -> None:
         """``policies/ep<e>.pt`` after episode ``e`` if ``keep_every`` asks for it: before the
