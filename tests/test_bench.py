@@ -28,6 +28,7 @@ def test_bench_writes_the_issue_keys(tmp_path, capsys):
         rec = res["recording"][n]
         assert rec["recorded_step_ms"] > 0 and rec["plain_step_ms"] > 0
         assert rec["bag_mb_per_sim_minute"] > 0
+    assert min(res["env_step"][n]["median_step_ms_one_ray_thread"] for n in ("5", "9")) > 0
     vec = res["vector_env"]  # team steps per second per K and vector mode
     assert set(vec) == {"1", "2"}
     for r in vec.values():

@@ -164,26 +164,35 @@ def bench_lidar(reps: int) -> dict:
 
 
 def bench_env_step(steps: int) -> dict:
-    """Median wall time of ``env.step`` (LIDAR on, expert actions) and the share spent in ray casting."""
+    """Median wall time of ``env.step`` (LIDAR on, expert actions), the share spent in ray
+    casting, and the same step with ``rayTestBatch`` on one thread (``num_threads=1``; the
+    default 0 uses every core), the two envs stepped in turn."""
     from bulletform.envs import FormationEnv
 
     out = {}
     for n in (5, 9):
         env = FormationEnv(num_robots=n, expert="paper")
+        one = FormationEnv(num_robots=n, expert="paper", lidar={"num_threads": 1})
         try:
             _, info = env.reset(seed=0)
+            _, info_one = one.reset(seed=0)
             cast = _time_calls(env.lidar, "_cast")
-            ts = []
+            ts, ts_one = [], []
             for _ in range(steps):
                 t = time.perf_counter()
                 _, _, _, _, info = env.step(info["expert_action"])
                 ts.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                _, _, _, _, info_one = one.step(info_one["expert_action"])
+                ts_one.append(time.perf_counter() - t)
             out[str(n)] = {
                 "median_step_ms": 1e3 * float(np.median(ts)),
                 "ray_cast_share": float(cast[0] / np.sum(ts)),
+                "median_step_ms_one_ray_thread": 1e3 * float(np.median(ts_one)),
             }
         finally:
             env.close()
+            one.close()
     return out
 
 
@@ -651,7 +660,8 @@ def _env_step_rows(steps: dict) -> list[tuple[str, str, str]]:
         (
             f"env.step N={n} (LIDAR on)",
             f"{r['median_step_ms']:.1f} ms",
-            f"{100 * r['ray_cast_share']:.0f} % in rayTestBatch",
+            f"{100 * r['ray_cast_share']:.0f} % in rayTestBatch; "
+            f"{r['median_step_ms_one_ray_thread']:.1f} ms with rayTestBatch on one thread",
         )
         for n, r in steps.items()
     ]
