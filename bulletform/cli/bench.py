@@ -664,6 +664,7 @@ def _env_step_rows(steps: dict) -> list[tuple[str, str, str]]:
             f"{r['median_step_ms_one_ray_thread']:.1f} ms with rayTestBatch on one thread",
         )
         for n, r in steps.items()
+        if n.isdigit()
     ]
 
 
