@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import inspect
 import numbers
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -29,9 +31,9 @@ class WorldError(RuntimeError):
     other worlds finished the call; the failed ones are reset by the next ``step`` (autoreset
     "next step") or must be reset with ``options={"reset_mask": ...}`` (autoreset disabled)."""
 
-    def __init__(self, errors: dict[int, BaseException], call: str):
+    def __init__(self, errors: Mapping[int, BaseException], call: str):
         self.worlds = sorted(errors)
-        self.errors = errors
+        self.errors = dict(errors)
         first = self.worlds[0]
         super().__init__(
             f"world {first} raised in {call}: {type(errors[first]).__name__}: {errors[first]}"
@@ -105,19 +107,20 @@ class FormationVectorEnv(VectorEnv):
         self.single_action_space = first.action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._obs = [None] * self.num_envs
-        self._rewards = np.zeros(self.num_envs, dtype=np.float64)
-        self._terminations = np.zeros(self.num_envs, dtype=np.bool_)
-        self._truncations = np.zeros(self.num_envs, dtype=np.bool_)
-        self._autoreset = np.zeros(self.num_envs, dtype=np.bool_)
-        self._steps = np.zeros(self.num_envs, dtype=np.int64)
-        self._reset_done = False
+        self._obs: list[Any] = [None] * self.num_envs
+        self._rewards: np.ndarray = np.zeros(self.num_envs, dtype=np.float64)
+        self._terminations: np.ndarray = np.zeros(self.num_envs, dtype=np.bool_)
+        self._truncations: np.ndarray = np.zeros(self.num_envs, dtype=np.bool_)
+        self._autoreset: np.ndarray = np.zeros(self.num_envs, dtype=np.bool_)
+        self._steps: np.ndarray = np.zeros(self.num_envs, dtype=np.int64)
+        self._reset_done: bool = False
 
     # ---- Gymnasium's vector API ------------------------------------------------------------
     def reset(self, *, seed: int | list[int | None] | None = None, options: dict | None = None):
         """Reset every world (or those of ``options["reset_mask"]``); ``seed``: None, an int
         (world k gets ``seed + k``) or one seed per world."""
-        if seed is None or isinstance(seed, numbers.Integral):
+        seeds: list[int | None]
+        if seed is None or isinstance(seed, (int, np.integer)):
             seeds = [None if seed is None else int(seed) + k for k in range(self.num_envs)]
         else:
             seeds = list(seed)
@@ -137,7 +140,8 @@ class FormationVectorEnv(VectorEnv):
             )
         elif not self._reset_done and not mask.all():
             raise ValueError("the first reset() must reset every world (no reset_mask)")
-        infos, errors = {}, {}
+        infos: dict[str, Any] = {}
+        errors: dict[int, Exception] = {}
         for k in np.flatnonzero(mask):
             try:
                 self._obs[k], info = self.envs[k].reset(seed=seeds[k], options=options)
@@ -167,7 +171,8 @@ class FormationVectorEnv(VectorEnv):
                 checked.append(env._check_action(a[k]))
             except ValueError as e:
                 raise ValueError(f"actions[{k}]: {e}") from None
-        infos, errors = {}, {}
+        infos: dict[str, Any] = {}
+        errors: dict[int, Exception] = {}
         for k, env in enumerate(self.envs):
             try:
                 if self._autoreset[k]:
