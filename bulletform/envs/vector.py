@@ -107,12 +107,9 @@ class FormationVectorEnv(VectorEnv):
         self.single_action_space = first.action_space
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        self._obs: list[Any] = [None] * self.num_envs
-        self._rewards: np.ndarray = np.zeros(self.num_envs, dtype=np.float64)
-        self._terminations: np.ndarray = np.zeros(self.num_envs, dtype=np.bool_)
-        self._truncations: np.ndarray = np.zeros(self.num_envs, dtype=np.bool_)
+        self._obs: list[Any] = [None] * self.num_envs  # each world's latest observation
+        # the worlds whose episode ended at the last step (the next step resets them)
         self._autoreset: np.ndarray = np.zeros(self.num_envs, dtype=np.bool_)
-        self._steps: np.ndarray = np.zeros(self.num_envs, dtype=np.int64)
         self._reset_done: bool = False
 
     # ---- Gymnasium's vector API ------------------------------------------------------------
@@ -148,8 +145,7 @@ class FormationVectorEnv(VectorEnv):
             except Exception as e:  # noqa: BLE001 - surfaced with the world's index below
                 errors[int(k)] = e
                 continue
-            self._steps[k] = 0
-            self._terminations[k] = self._truncations[k] = self._autoreset[k] = False
+            self._autoreset[k] = False
             infos = self._add_info(infos, info, int(k))
         self._reset_done = True
         if errors:
@@ -171,44 +167,35 @@ class FormationVectorEnv(VectorEnv):
                 checked.append(env._check_action(a[k]))
             except ValueError as e:
                 raise ValueError(f"actions[{k}]: {e}") from None
+        rewards = np.zeros(self.num_envs, dtype=np.float64)
+        terminations = np.zeros(self.num_envs, dtype=np.bool_)
+        truncations = np.zeros(self.num_envs, dtype=np.bool_)
         infos: dict[str, Any] = {}
         errors: dict[int, Exception] = {}
         for k, env in enumerate(self.envs):
             try:
-                if self._autoreset[k]:
+                if self._autoreset[k]:  # reward 0, not ended
                     if self.autoreset_mode is AutoresetMode.DISABLED:
                         raise RuntimeError(
                             "its episode ended: reset it (options={'reset_mask': ...})"
                         )
                     self._obs[k], info = env.reset()
-                    self._steps[k] = 0
-                    self._rewards[k] = 0.0
-                    self._terminations[k] = self._truncations[k] = False
                 else:
-                    self._obs[k], reward, term, trunc, info = env.step(checked[k])
-                    self._steps[k] += 1
+                    self._obs[k], rewards[k], terminations[k], trunc, info = env.step(checked[k])
+                    # the env counts its steps since reset (FormationEnvBase._steps)
                     limit = (
-                        self.max_episode_steps is not None
-                        and self._steps[k] >= self.max_episode_steps
+                        self.max_episode_steps is not None and env._steps >= self.max_episode_steps
                     )
-                    self._rewards[k] = reward
-                    self._terminations[k] = term
-                    self._truncations[k] = trunc or limit
+                    truncations[k] = trunc or limit
             except Exception as e:  # noqa: BLE001 - surfaced with the world's index below
                 errors[k] = e
                 continue
             infos = self._add_info(infos, info, k)
-        self._autoreset = self._terminations | self._truncations
+        self._autoreset = terminations | truncations
         if errors:
             self._autoreset[list(errors)] = True
             raise WorldError(errors, "step") from next(iter(errors.values()))
-        return (
-            self._batch(),
-            self._rewards.copy(),
-            self._terminations.copy(),
-            self._truncations.copy(),
-            infos,
-        )
+        return self._batch(), rewards, terminations, truncations, infos
 
     def render(self):
         """Each world's ``render()`` (a tuple of RGB images with ``render_mode="rgb_array"``)."""

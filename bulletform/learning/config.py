@@ -10,6 +10,7 @@ from typing import get_type_hints
 import numpy as np
 
 from bulletform.constants import TRIANGULATION_EXPERTS
+from bulletform.experts import GainSchedule
 from bulletform.occupancy import MAP_FRAMES
 from bulletform.policy.aggregation_gnn import AGGREGATIONS
 from bulletform.tasks import TASKS
@@ -37,6 +38,15 @@ STAGE_ONLY_KEYS = ("new_data_set",)
 """keys of a stage that are no setting: ``new_data_set = true`` starts an empty data set at the
 stage's first episode (the updates from then on draw only the stage's own snapshots)"""
 MAX_TEAM_SIZE = 255  # the mixed-size data set keeps each record's team size in one byte
+
+
+def team_sizes_of(team_sizes, stages) -> tuple[int, ...]:
+    """A run's team sizes followed by each stage's new ones, in order: the parts of its data
+    set (:meth:`TrainConfig.all_team_sizes`, also of a saved config's dict)."""
+    sizes = list(team_sizes)
+    for stage in stages:
+        sizes += [n for n in stage.get("team_sizes", ()) if n not in sizes]
+    return tuple(sizes)
 
 
 @dataclass(frozen=True)
@@ -133,7 +143,7 @@ class TrainConfig:
     """share of episodes whose random start is redrawn until some mobile robot's map holds no
     other robot and no landmark at t = 0 (``occupancy.blind_robots``; about 4 % of the line's
     random starts); 0 = the paper. Its coin is the hidden-start one: hidden + blind <= 1"""
-    teacher_low_gain: float = 0.5
+    teacher_low_gain: float = GainSchedule.low
     """K_c of the teacher's labels once E_g/d* has dropped below 5 % in an episode (paper
     section 4.3: 1, then lowered, to 0.5 here, so that the expert does not oscillate); a larger
     value gives a nearly formed team's labels more restoring speed per metre of error, which
@@ -247,7 +257,7 @@ class TrainConfig:
             "blind_start_share": 0.0 <= self.blind_start_share
             and self.hidden_start_share + self.blind_start_share <= 1.0,
             "teacher_low_gain": self.teacher_low_gain > 0
-            and (self.teacher_low_gain == 0.5 or self.task != "line"),
+            and (self.teacher_low_gain == GainSchedule.low or self.task != "line"),
             "lattice_start_share": 0.0 <= self.lattice_start_share <= 1.0
             and (self.lattice_start_share == 0.0 or (task is not None and task.team_size is None)),
             "gnn_hops": 0 <= self.gnn_hops <= 4,
@@ -358,10 +368,7 @@ class TrainConfig:
 
     def all_team_sizes(self) -> tuple[int, ...]:
         """Every team size some stage draws (the run's data set holds one part per size)."""
-        sizes = list(self.team_sizes)
-        for stage in self.stages:
-            sizes += [n for n in stage.get("team_sizes", ()) if n not in sizes]
-        return tuple(sizes)
+        return team_sizes_of(self.team_sizes, self.stages)
 
     def episode_num_robots(self, episode: int) -> int:
         """The team size of DAgger episode ``episode``: ``num_robots``, or with ``team_sizes`` one

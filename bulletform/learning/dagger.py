@@ -27,7 +27,7 @@ from bulletform.learning.collect import (
     collect_episode,
     episode_seed,
 )
-from bulletform.learning.config import TrainConfig
+from bulletform.learning.config import TrainConfig, team_sizes_of
 from bulletform.learning.dataset import (
     AggregateDataset,
     MixedTeamDataset,
@@ -253,12 +253,8 @@ class DaggerTrainer:
         on the team sizes the data set holds."""
         begun = lambda stages: [s for s in stages if s["start"] <= done]  # noqa: E731
         mine = self.cfg.to_dict()["stages"]
-        sizes = list(
-            saved["team_sizes"]
-        )  # the data set's parts, in TrainConfig.all_team_sizes order
-        for stage in saved["stages"]:
-            sizes += [n for n in stage.get("team_sizes", ()) if n not in sizes]
-        return begun(saved["stages"]) == begun(mine) and tuple(sizes) == self.cfg.all_team_sizes()
+        sizes = team_sizes_of(saved["team_sizes"], saved["stages"])  # the data set's parts
+        return begun(saved["stages"]) == begun(mine) and sizes == self.cfg.all_team_sizes()
 
     def _keep(self) -> None:
         """``policies/ep<e>.pt`` after episode ``e`` if ``keep_every`` asks for it: before the
