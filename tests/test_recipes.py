@@ -232,6 +232,7 @@ CHAIN = {  # train/triangulation.toml's stage start -> the run of the shipped de
     401: "experiments/triangulation-chain/robust-triangulation-clean.toml",
     441: "experiments/triangulation-chain/scale-triangulation-robust20.toml",
     501: "experiments/triangulation-chain/scale-triangulation-polish.toml",
+    531: "experiments/tri-hold/hold-lattice-updates.toml",
 }
 PER_RUN = {  # keys a run of the chain sets for itself, not for what it learns
     "episodes", "seed", "init_policy", "threads", "num_robots", "eval_every", "eval_trials",
@@ -239,7 +240,7 @@ PER_RUN = {  # keys a run of the chain sets for itself, not for what it learns
 }  # fmt: skip
 
 
-def test_the_default_networks_one_run_recipe_is_its_five_run_lineage():
+def test_the_default_networks_one_run_recipe_is_its_six_run_lineage():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
