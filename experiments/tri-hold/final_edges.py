@@ -46,7 +46,9 @@ def main() -> None:
         ("lattice teacher", scale, "expert", "lattice"),
         ("default", scale, "triangulation", None),
     ]
-    print("| N | start | controller | final E_g/d* % | mean edge m | edge SD m | worst abs(d - d*) m | edges off > 10 cm |")
+    print(
+        "| N | start | controller | final E_g/d* % | mean edge m | edge SD m | worst abs(d - d*) m | edges off > 10 cm |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     sizes = sorted({r["num_robots"] for r in lever})
     for n in sizes:
@@ -64,7 +66,9 @@ def main() -> None:
                     continue
                 m = np.median(edge_stats(trials), axis=0)
                 start = f"{'hold' if hold else 'random'} ({len(trials)})"
-                print(f"| {n} | {start} | {name} | {m[0]:.2f} | {m[1]:.3f} | {m[2]:.3f} | {m[3]:.3f} | {m[4]:.0f} |")
+                print(
+                    f"| {n} | {start} | {name} | {m[0]:.2f} | {m[1]:.3f} | {m[2]:.3f} | {m[3]:.3f} | {m[4]:.0f} |"
+                )
 
 
 if __name__ == "__main__":
