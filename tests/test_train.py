@@ -1013,8 +1013,11 @@ def test_resume_takes_a_stage_that_has_not_begun(tmp_path):
     later = first + [{"start": 3, "lr": 2e-5, "updates_per_episode": 3}]
     train(cfg(later, 3), tmp_path / "r", resume=True)  # added before its start: taken
     assert torch.load(tmp_path / "r" / "checkpoint.pt", weights_only=True)["episode"] == 3
+    saved = json.loads((tmp_path / "r" / "config.json").read_text())  # the settings in force
+    assert (saved["episodes"], saved["stages"]) == (3, later)
     with pytest.raises(ValueError, match=r"differs from the run's in \['stages'\]"):
         train(cfg([{"start": 2, "lr": 4e-5}, later[1]], 4), tmp_path / "r", resume=True)
+    assert json.loads((tmp_path / "r" / "config.json").read_text()) == saved  # refused: kept
     with pytest.raises(ValueError, match=r"\['stages'\]"):  # the stage at 3 has begun by now
         train(cfg(later[:1] + [{"start": 3, "lr": 3e-5}], 4), tmp_path / "r", resume=True)
     with pytest.raises(ValueError, match=r"\['stages'\]"):  # a size the data set lacks

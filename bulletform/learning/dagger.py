@@ -124,7 +124,9 @@ class DaggerTrainer:
         self.history: list[dict] = []
         ckpt_path = self.run_dir / CHECKPOINT
         if resume:
-            self._load(ckpt_path)
+            self._load(ckpt_path)  # raises if the config may not take the run on
+            # the settings in force from now on (episodes, threads, later stages may change)
+            (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
         else:
             if self.run_dir.exists() and any(self.run_dir.iterdir()):
                 raise FileExistsError(
