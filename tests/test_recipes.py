@@ -232,7 +232,7 @@ CHAIN = {  # train/triangulation.toml's stage start -> the run of the shipped de
     401: "experiments/triangulation-chain/robust-triangulation-clean.toml",
     441: "experiments/triangulation-chain/scale-triangulation-robust20.toml",
     501: "experiments/triangulation-chain/scale-triangulation-polish.toml",
-    531: "experiments/tri-hold/hold-lattice-updates.toml",
+    531: "experiments/tri-hold/hold-lattice-updates-gain1.toml",
 }
 PER_RUN = {  # keys a run of the chain sets for itself, not for what it learns
     "episodes", "seed", "init_policy", "threads", "num_robots", "eval_every", "eval_trials",
