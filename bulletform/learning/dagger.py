@@ -125,8 +125,6 @@ class DaggerTrainer:
         ckpt_path = self.run_dir / CHECKPOINT
         if resume:
             self._load(ckpt_path)  # raises if the config may not take the run on
-            # the settings in force from now on (episodes, threads, later stages may change)
-            (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
         else:
             if self.run_dir.exists() and any(self.run_dir.iterdir()):
                 raise FileExistsError(
@@ -136,9 +134,10 @@ class DaggerTrainer:
             priors = self._open_priors(None)
             self.run_dir.mkdir(parents=True, exist_ok=True)
             (self.run_dir / PRIOR_DATA).write_text(json.dumps(describe_priors(priors), indent=2))
-            (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
             if init is not None:
                 (self.run_dir / INIT_POLICY).write_text(json.dumps(init, indent=2))
+        # the settings in force (a resume may change episodes, threads and later stages)
+        (self.run_dir / "config.json").write_text(json.dumps(config.to_dict(), indent=2))
         self._data_start = config.data_set_start(max(self.episode, 1))
         self.data = self._open_data(self._data_start)
         if resume:

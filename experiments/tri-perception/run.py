@@ -38,24 +38,16 @@ from bulletform.experts import distance_gradient_law
 from bulletform.graph import gabriel_edges
 from bulletform.lattice import lattice_patch, rotation
 from bulletform.modular import cell_centres, detect_robots, local_graph
-from bulletform.occupancy import MAP_SIZE
+from bulletform.occupancy import MAP_SIZE, world_to_body
 from bulletform.policy.cnn import OccupancyEncoder
 
 SIGMAS_M = (0.02, 0.05, 0.1, 0.2)
 
 
-def body_frame(vectors: np.ndarray, headings: np.ndarray) -> np.ndarray:
-    """World-frame ``(N, 2)`` vectors into each robot's body frame (x forward, y left)."""
-    c, s = np.cos(headings), np.sin(headings)
-    return np.stack(
-        [c * vectors[:, 0] + s * vectors[:, 1], -s * vectors[:, 0] + c * vectors[:, 1]], 1
-    )
-
-
 def eq7_terms(positions: np.ndarray, headings: np.ndarray) -> np.ndarray:
     """Each robot's eq. (7) term with K_c = 1 over the true Gabriel graph, body frame, m."""
     v = distance_gradient_law(positions, gabriel_edges(positions), D_STAR_M, 1.0)
-    return body_frame(v, headings)
+    return world_to_body(v[:, None], np.zeros_like(v), headings)[:, 0]  # a vector: no shift
 
 
 def modular_terms(occupancy: np.ndarray) -> np.ndarray:
