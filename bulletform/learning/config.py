@@ -19,6 +19,7 @@ STAGE_KEYS = (
     "lr",
     "teacher_low_gain",
     "relative_loss_floor",
+    "aux_loss_weight",
     "beta_start",
     "beta_decay",
     "beta_every",
@@ -87,6 +88,11 @@ class TrainConfig:
     1 / (|u*|² + floor²), the weights scaled to mean 1 over the mini-batch, so the small
     commands of a nearly formed team count about as much as the large ones of a scattered one
     (normalised wheel-speed units; 0.05 = 6 cm/s)"""
+    aux_loss_weight: float = 0.0
+    """0 = off (the paper's loss); > 0: a linear layer on each robot's own CNN feature, before
+    the GNN, also regresses the teacher's action, and this weight times its loss (the same
+    action loss) joins eq. 4's, so the encoder must carry what the robot's own map says of its
+    action. The layer trains beside the network and is not part of the shipped policy."""
     batch_size: int = 16
     """mini-batch B in robot samples (paper: 16); drawn as ceil(B / mobile robots) whole-team snapshots"""
     updates_per_episode: int = 200
@@ -237,6 +243,7 @@ class TrainConfig:
             "lr": self.lr > 0,
             "batch_size": self.batch_size >= 1,
             "relative_loss_floor": self.relative_loss_floor >= 0,
+            "aux_loss_weight": self.aux_loss_weight >= 0,
             "updates_per_episode": self.updates_per_episode >= 0,
             "threads": self.threads >= 1,
             "eval_every": self.eval_every >= 0,

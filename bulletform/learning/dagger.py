@@ -21,6 +21,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from bulletform.evaluation.rollout import run_trial
+from bulletform.learning.auxiliary import AuxiliaryHead, outputs, uses_aux
 from bulletform.learning.batch import draw_one_size, draw_records, mirror_team, team_batch
 from bulletform.learning.collect import (
     Collector,
@@ -114,6 +115,12 @@ class DaggerTrainer:
             PolicyConfig(hops=config.gnn_hops, aggregation=config.gnn_aggregation)
         )
         self.optim = torch.optim.RMSprop(self.model.parameters(), lr=config.lr)
+        # the auxiliary loss's layer, when some stage weighs it (it never ships)
+        self.aux = (
+            AuxiliaryHead(self.model.config.features, config.lr, config.seed)
+            if uses_aux(config)
+            else None
+        )
         # the learner's forward in training steps: same parameters, same arithmetic up to rounding
         self.train_forward = (
             SparseTrainingForward(self.model)
@@ -121,6 +128,7 @@ class DaggerTrainer:
             else self.model
         )
         self.episode = 0
+        self.last_aux_loss: float | None = None  # the last update's auxiliary loss, if any
         self.history: list[dict] = []
         ckpt_path = self.run_dir / CHECKPOINT
         if resume:
@@ -244,6 +252,8 @@ class DaggerTrainer:
                 )
         self.model.load_state_dict(data["policy"])
         self.optim.load_state_dict(data["optimizer"])
+        if self.aux is not None and "aux" in data:  # else its stage is new: a fresh layer
+            self.aux.load_state_dict(data["aux"])
         self.episode = int(data["episode"])
         self.history = json.loads(data["history"])
         self._resume_count = int(data["dataset_count"])
@@ -277,6 +287,7 @@ class DaggerTrainer:
                 "dataset_count": count,
                 "train_config": self.cfg.to_dict(),
                 "history": json.dumps(self.history),
+                **({"aux": self.aux.state_dict()} if self.aux is not None else {}),
             },
             self.run_dir / CHECKPOINT,
         )
@@ -375,22 +386,31 @@ class DaggerTrainer:
         """Episode ``episode``'s gradient steps (default: the next episode), with its stage's
         settings: learning rate, batch size, updates and team sizes."""
         cfg = self.cfg.at(self.episode + 1 if episode is None else episode)
-        for group in self.optim.param_groups:
+        aux = self.aux if cfg.aux_loss_weight > 0 else None
+        optims = [self.optim] + ([aux.optim] if aux is not None else [])
+        for group in (g for o in optims for g in o.param_groups):
             group["lr"] = cfg.lr
         self.model.train()
-        losses = []
+        losses, aux_losses = [], []
         records_of = self._mixed().records_of() if cfg.batch_by_team_size else None  # D fixed
         for _ in range(cfg.updates_per_episode):
             batch = team_batch(*self._draw_batch(rng, records_of, cfg))
+            m, target = batch.mobile, batch.target[batch.mobile]
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=cfg.bf16):
-                pred = self.train_forward(batch.maps, batch.edge_index)
-            loss = action_loss(
-                pred.float()[batch.mobile], batch.target[batch.mobile], cfg.relative_loss_floor
-            )
-            self.optim.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optim.step()
+                pred, side = outputs(self.train_forward, self.model, batch, aux)
+            loss = action_loss(pred.float()[m], target, cfg.relative_loss_floor)
+            total = loss
+            if side is not None:
+                aux_loss = action_loss(side.float()[m], target, cfg.relative_loss_floor)
+                total = loss + cfg.aux_loss_weight * aux_loss
+                aux_losses.append(aux_loss.item())
+            for o in optims:
+                o.zero_grad(set_to_none=True)
+            total.backward()
+            for o in optims:
+                o.step()
             losses.append(loss.item())
+        self.last_aux_loss = float(np.mean(aux_losses)) if aux_losses else None
         return float(np.mean(losses)) if losses else float("nan")
 
     def evaluate(self, episode: int) -> dict:
@@ -451,6 +471,9 @@ class DaggerTrainer:
         )
         w = self.writer
         w.add_scalar("losses/mse", loss, e)
+        if self.last_aux_loss is not None:  # the auxiliary layer's action loss
+            row["aux_loss"] = self.last_aux_loss
+            w.add_scalar("losses/aux", self.last_aux_loss, e)
         w.add_scalar("charts/beta", stats["beta"], e)
         w.add_scalar("charts/episode_formation_error", stats["formation_error"], e)
         w.add_scalar("charts/episode_length_s", stats["length_s"], e)

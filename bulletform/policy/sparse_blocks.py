@@ -226,9 +226,13 @@ class SparseTrainingForward:
         self.model = model
         self.prefix = SparseBlocks(model.encoder.blocks)
 
-    def __call__(self, maps: Tensor, edge_index: Tensor) -> Tensor:
+    def features(self, maps: Tensor) -> Tensor:
+        """``model.encoder(maps)``: each robot's CNN feature ``(B, F)``."""
         encoder = self.model.encoder
         h = self.prefix(maps)
         for block in encoder.blocks[3:]:
             h = block(h)
-        return self.model.head(self.model.gnn(encoder.compress(h), edge_index))
+        return encoder.compress(h)
+
+    def __call__(self, maps: Tensor, edge_index: Tensor) -> Tensor:
+        return self.model.head(self.model.gnn(self.features(maps), edge_index))
