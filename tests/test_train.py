@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from bulletform.cli.train import main
-from bulletform.learning.config import load_config, make_config
+from bulletform.learning.config import TrainConfig, load_config, make_config
 from bulletform.learning.dagger import DaggerTrainer
 from bulletform.policy.checkpoint import load_policy
 
@@ -459,6 +459,29 @@ def test_blind_start_share_redraws_starts_until_some_robot_sees_no_other(tmp_pat
     finally:
         for t in (every, both):
             t.close()
+        env.close()
+
+
+@pytest.mark.slow
+def test_a_stage_may_turn_blind_starts_on_for_triangulation(tmp_path):
+    """``blind_start_share`` is a stage key: from the stage's first episode every start leaves
+    some robot's map without another robot (checked by hand), before it the paper's start."""
+    from bulletform.evaluation.rollout import make_env
+    from bulletform.learning.collect import episode_seed
+
+    base = load_config(SMOKE, ["threads=1", "seed=4", "eval_trials=0", "episodes=4"])
+    default = TrainConfig().to_dict()
+    values = {k: v for k, v in base.to_dict().items() if v != default[k]}
+    cfg = make_config({**values, "stages": [{"start": 3, "blind_start_share": 1.0}]})
+    t = DaggerTrainer(cfg, tmp_path / "r")
+    env = make_env("triangulation", observe=False)
+    try:
+        for e in (1, 2):
+            plain = env.reset(seed=episode_seed(4, e))[1]["positions"]
+            np.testing.assert_array_equal(t.start(e)[1]["positions"], plain)
+        assert all(_blind_by_hand(t.start(e)[1]) for e in (3, 4))
+    finally:
+        t.close()
         env.close()
 
 

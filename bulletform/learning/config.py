@@ -34,6 +34,7 @@ STAGE_KEYS = (
     "clean_episode_share",
     "expert",
     "lattice_start_share",
+    "blind_start_share",
 )  # the settings a stage of a run may change (none of them changes the network)
 STAGE_ONLY_KEYS = ("new_data_set",)
 """keys of a stage that are no setting: ``new_data_set = true`` starts an empty data set at the
