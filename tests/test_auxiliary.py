@@ -9,13 +9,12 @@ import torch
 
 from bulletform.learning.auxiliary import AuxiliaryHead, outputs, uses_aux
 from bulletform.learning.batch import team_batch
-from bulletform.learning.config import load_config, make_config
-from bulletform.learning.dagger import DaggerTrainer, action_loss
+from bulletform.learning.config import make_config
+from bulletform.learning.dagger import action_loss
 from bulletform.policy.checkpoint import load_policy
 from bulletform.policy.model import FormationPolicy
 from bulletform.policy.sparse_blocks import SparseTrainingForward
-
-SMOKE = "train/smoke.toml"
+from tests.test_train import run
 
 
 def _teams(rng, sizes):
@@ -78,22 +77,13 @@ def test_uses_aux_sees_a_stage_weight_and_bad_weights_name_the_key():
         make_config({"episodes": 10, "stages": [{"start": 6, "aux_loss_weight": -0.1}]})
 
 
-def _train(run_dir, episodes, resume=False, sets=()):
-    cfg = load_config(SMOKE, [f"episodes={episodes}", "threads=1", *sets])
-    t = DaggerTrainer(cfg, run_dir, resume=resume)
-    try:
-        t.train()
-    finally:
-        t.close()
-
-
 @pytest.mark.slow
 def test_an_auxiliary_run_resumes_identically_and_ships_the_plain_network(tmp_path):
-    sets = ["aux_loss_weight=0.5"]
-    _train(tmp_path / "a", 4, sets=sets)
-    _train(tmp_path / "b", 2, sets=sets)
-    _train(tmp_path / "b", 4, resume=True, sets=sets)
-    _train(tmp_path / "c", 4)
+    sets = ["aux_loss_weight=0.5"]  # as test_mirror_augment_trains_and_resumes_identically
+    run(tmp_path / "a", 4, sets=sets)
+    run(tmp_path / "b", 2, sets=sets)
+    run(tmp_path / "b", 4, resume=True, sets=sets)
+    run(tmp_path / "c", 4)
     ck = [torch.load(tmp_path / r / "checkpoint.pt", weights_only=True) for r in "abc"]
     for k in ck[0]["policy"]:
         assert torch.equal(ck[0]["policy"][k], ck[1]["policy"][k]), k
