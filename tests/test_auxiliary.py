@@ -14,19 +14,8 @@ from bulletform.learning.dagger import action_loss
 from bulletform.policy.checkpoint import load_policy
 from bulletform.policy.model import FormationPolicy
 from bulletform.policy.sparse_blocks import SparseTrainingForward
+from tests.test_batch import _team
 from tests.test_train import run
-
-
-def _teams(rng, sizes):
-    """Random teams: sparse maps, a ring graph, labels in [-1, 1]."""
-    teams = []
-    for n in sizes:
-        maps = (rng.random((n, 100, 100)) < 0.02).astype(np.uint8)
-        gso = np.zeros((n, n), np.float32)
-        for i in range(n):
-            gso[i, (i + 1) % n] = gso[(i + 1) % n, i] = 1.0
-        teams.append((maps, gso, rng.uniform(-1, 1, (n, 2)).astype(np.float32)))
-    return teams
 
 
 @pytest.mark.parametrize("sparse", [False, True])
@@ -35,7 +24,8 @@ def test_the_auxiliary_layer_reads_the_encoder_and_its_loss_reaches_only_the_enc
     model = FormationPolicy()
     model.train()
     forward = SparseTrainingForward(model) if sparse else model
-    teams = _teams(np.random.default_rng(1), [4, 6])
+    rng = np.random.default_rng(1)
+    teams = [_team(rng, 4), _team(rng, 6)]
     batch = team_batch(teams, [np.ones(4, bool), np.ones(6, bool)])
     aux = AuxiliaryHead(model.config.features, 1e-4, seed=3)
     pred, side = outputs(forward, model, batch, aux)

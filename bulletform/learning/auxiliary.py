@@ -18,8 +18,7 @@ from bulletform.policy.model import FormationPolicy
 
 def uses_aux(config) -> bool:
     """Whether any part of a run (its settings or a stage's) gives the auxiliary loss a weight."""
-    stages = config.to_dict()["stages"]
-    return config.aux_loss_weight > 0 or any(s.get("aux_loss_weight", 0) > 0 for s in stages)
+    return config.aux_loss_weight > 0 or any(s.get("aux_loss_weight", 0) > 0 for s in config.stages)
 
 
 class AuxiliaryHead:
