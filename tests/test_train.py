@@ -422,6 +422,26 @@ def _blind_by_hand(info) -> bool:
     return False
 
 
+def test_a_team_that_never_draws_a_blind_start_trains_on_its_own_start(tmp_path):
+    """Twenty robots in their start square leave nobody's map empty: the episode keeps its own
+    start (the plain reset of its seed), says so, and the run goes on."""
+    from bulletform.evaluation.rollout import make_env
+    from bulletform.learning.collect import episode_seed
+
+    sets = ["threads=1", "seed=3", "eval_trials=0", "num_robots=20", "blind_start_share=1"]
+    trainer = DaggerTrainer(load_config(SMOKE, sets), tmp_path)
+    env = make_env("triangulation", num_robots=20, observe=False)
+    try:
+        with pytest.warns(RuntimeWarning, match="no start with a blind robot"):
+            _, info = trainer.start(1)
+        plain = env.reset(seed=episode_seed(3, 1))[1]
+        np.testing.assert_array_equal(info["positions"], plain["positions"])
+        assert not _blind_by_hand(info)
+    finally:
+        trainer.close()
+        env.close()
+
+
 @pytest.mark.slow
 def test_blind_start_share_redraws_starts_until_some_robot_sees_no_other(tmp_path):
     from bulletform.evaluation.rollout import make_env

@@ -8,6 +8,7 @@ in episode ``e`` comes from ``(seed, e)``, so an episode's data do not depend on
 
 from __future__ import annotations
 
+import warnings
 from collections import deque
 from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
@@ -132,7 +133,8 @@ class Collector:
         derived from the episode's that hides some landmark from every mobile robot's map (that
         leaves some mobile robot's map without any other robot). A share ``lattice_start_share``
         (a coin of its own) starts on an exact triangular lattice patch instead. The teacher's
-        lowered gain is the stage's ``teacher_low_gain``."""
+        lowered gain is the stage's ``teacher_low_gain``. Where none of ``HIDDEN_START_TRIES``
+        draws is such a start, the episode's own start is taken, with a ``RuntimeWarning``."""
         cfg = self.cfg.at(episode)  # the settings of the episode's stage
         seed = episode_seed(cfg.seed, episode)
         env = self.env_of(cfg.episode_num_robots(episode), cfg.expert)
@@ -162,7 +164,15 @@ class Collector:
                 obs, info = env.reset(seed=draw, options=options)
             if wanted(info["positions"], info["headings"]):
                 return obs, info
-        raise RuntimeError(f"no start with {what} in {HIDDEN_START_TRIES} draws")
+        # a team that never draws one (20 robots packed into the start square leave nobody's
+        # map empty) trains on its own start rather than stopping the run
+        warnings.warn(
+            f"episode {episode}: no start with {what} in {HIDDEN_START_TRIES} draws for "
+            f"{env.num_robots} robots; the episode's own start is used",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return env.reset(seed=seed, options=options)
 
     def _learner_actions(self, model, obs, fast, info: dict | None = None) -> np.ndarray:
         """The learner's actions: ``fast`` (a :class:`FastPolicy` of the current weights, equal
