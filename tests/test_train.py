@@ -749,6 +749,40 @@ def test_keep_every_keeps_the_policy_of_those_episodes(tmp_path):
         assert all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
+def test_average_kept_ends_the_run_with_the_mean_of_its_last_kept_networks(tmp_path):
+    from bulletform.learning.dagger import kept_policy
+
+    run(tmp_path / "r", 4, sets=["keep_every=1", "average_kept=3"])
+    read = lambda p: torch.load(p, weights_only=True)  # noqa: E731
+    kept = [read(kept_policy(tmp_path / "r", e))["state_dict"] for e in (2, 3, 4)]
+    final = read(tmp_path / "r" / "policy.pt")
+    last = read(tmp_path / "r" / "checkpoint.pt")["policy"]
+    for key, value in final["state_dict"].items():
+        if value.is_floating_point():  # by hand: (a + b + c) / 3
+            expect = (kept[0][key] + kept[1][key] + kept[2][key]) / 3
+            torch.testing.assert_close(value, expect, rtol=0, atol=1e-6)
+        else:  # BatchNorm's num_batches_tracked
+            assert value == max(k[key] for k in kept)
+        torch.testing.assert_close(last[key], kept[2][key], rtol=0, atol=0)  # resume goes on
+    assert not all(torch.equal(final["state_dict"][k], last[k]) for k in last)
+    paths = [a["path"] for a in final["metadata"]["weight_average_of"]]
+    assert paths == ["policies/ep0002.pt", "policies/ep0003.pt", "policies/ep0004.pt"]
+    # a finished run taken on with the key (it changes no episode) gets the same average
+    run(tmp_path / "plain", 4, sets=["keep_every=1"])
+    run(tmp_path / "plain", 4, resume=True, sets=["keep_every=1", "average_kept=3"])
+    again = read(tmp_path / "plain" / "policy.pt")["state_dict"]
+    assert all(torch.equal(again[k], final["state_dict"][k]) for k in again)
+
+
+@pytest.mark.parametrize(
+    "sets",
+    [["average_kept=1", "keep_every=1"], ["average_kept=2"], ["average_kept=3", "keep_every=2"]],
+)
+def test_average_kept_needs_enough_kept_networks_ending_at_the_last_episode(sets):
+    with pytest.raises(ValueError, match="average_kept"):
+        load_config(SMOKE, sets)
+
+
 def test_expert_key_picks_the_teacher_and_is_recorded_only_when_not_the_papers():
     from bulletform.experts import LatticeExpert, TriangulationExpert
     from bulletform.learning.collect import Collector, env_kwargs_of

@@ -121,6 +121,11 @@ class TrainConfig:
     keep_every: int = 0
     """also keep the policy of every this many episodes as ``policies/ep<e>.pt`` in the run
     directory, so a run's middle can be evaluated later (0 = keep only the last, ``policy.pt``)"""
+    average_kept: int = 0
+    """0 = ``policy.pt`` is the last episode's network; K >= 2: once the run ends, ``policy.pt``
+    is the mean of the last K kept networks (``policies/ep<e>.pt``, ``keep_every`` episodes
+    apart, the last at the final episode; BatchNorm statistics averaged alike): one network,
+    less at the mercy of its last updates. The checkpoint keeps the last weights."""
     lidar_noise_std_m: float = 0.03
     """LIDAR range noise during training, metres"""
     landmark_body: str = "robot"
@@ -254,6 +259,13 @@ class TrainConfig:
             "eval_handover_s": 0.0 <= self.eval_handover_s < self.eval_duration_s,
             "image_every": self.image_every >= 0,
             "keep_every": self.keep_every >= 0,
+            "average_kept": self.average_kept == 0
+            or (
+                self.average_kept >= 2
+                and self.keep_every >= 1
+                and self.episodes % self.keep_every == 0
+                and self.average_kept * self.keep_every <= self.episodes
+            ),
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),
             "map_frame": self.map_frame in MAP_FRAMES,
@@ -292,6 +304,10 @@ class TrainConfig:
             "gnn_aggregation": AGGREGATIONS,
         }
         one_of = f" (one of {', '.join(map(str, choices[key]))})" if key in choices else ""
+        if key == "average_kept":
+            one_of = (
+                " (0, or K >= 2 with keep_every dividing episodes and K * keep_every <= episodes)"
+            )
         return f"{key}={getattr(self, key)!r}{one_of}"
 
     def _check_stages(self) -> None:

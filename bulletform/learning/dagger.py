@@ -38,7 +38,9 @@ from bulletform.learning.dataset import (
 from bulletform.policy.checkpoint import (
     atomic_torch_save,
     load_policy,
+    mean_weights,
     policy_fingerprint,
+    read_checkpoint,
     resolve,
     save_policy,
 )
@@ -240,6 +242,7 @@ class DaggerTrainer:
                 "eval_handover_s",
                 "image_every",
                 "keep_every",
+                "average_kept",  # read once the run ends, from the kept networks
                 "fast_learner",  # the same updates up to rounding
                 "workers",  # the same data for any number of workers
                 "ray_address",
@@ -273,6 +276,24 @@ class DaggerTrainer:
         if self.cfg.keep_every and self.episode % self.cfg.keep_every == 0:
             (self.run_dir / KEPT).mkdir(exist_ok=True)
             save_policy(kept_policy(self.run_dir, self.episode), self.model, self.metadata())
+
+    def _write_average(self) -> None:
+        """``policy.pt`` := the mean of the last ``average_kept`` kept networks (every tensor;
+        BatchNorm's ``num_batches_tracked`` the largest), their files and SHA-256 in its
+        metadata; a finished run resumed with the key (re)writes it from the same files."""
+        k, every = self.cfg.average_kept, self.cfg.keep_every
+        paths = [kept_policy(self.run_dir, self.episode - i * every) for i in reversed(range(k))]
+        missing = [str(p) for p in paths if not p.exists()]
+        if missing:
+            raise FileNotFoundError(f"average_kept={k}: kept networks missing: {missing}")
+        model = FormationPolicy(self.model.config)
+        model.load_state_dict(mean_weights([read_checkpoint(p)["state_dict"] for p in paths]))
+        meta = self.metadata()
+        meta["weight_average_of"] = [
+            {"path": p.relative_to(self.run_dir).as_posix(), "sha256": policy_fingerprint(p)}
+            for p in paths
+        ]
+        save_policy(self.run_dir / POLICY, model, meta)
 
     def _save(self) -> None:
         count = self.data.flush()
@@ -542,6 +563,8 @@ class DaggerTrainer:
             bar.close()
             for s, h in old.items():
                 signal.signal(s, h)
+        if cfg.average_kept and self.episode == cfg.episodes:
+            self._write_average()
         summary = {
             "episodes": self.episode,
             "train_loop_wall_s": time.time() - t0,

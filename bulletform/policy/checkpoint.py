@@ -95,6 +95,20 @@ def save_ensemble(path: str | Path, members: list[dict], metadata: dict | None =
     )
 
 
+def mean_weights(state_dicts: list[dict]) -> dict:
+    """The element-wise mean of networks' state dicts of one architecture (BatchNorm running
+    statistics averaged alike; integer tensors, its ``num_batches_tracked``, the largest)."""
+    if len(state_dicts) < 2:
+        raise ValueError(f"a weight average needs at least 2 networks, got {len(state_dicts)}")
+    if any(set(s) != set(state_dicts[0]) for s in state_dicts):
+        raise ValueError("a weight average needs networks of one architecture (keys differ)")
+    mean = {}
+    for key, first in state_dicts[0].items():
+        stacked = torch.stack([s[key] for s in state_dicts])
+        mean[key] = stacked.mean(0) if first.is_floating_point() else stacked.max(0).values
+    return mean
+
+
 def read_checkpoint(path: str | Path) -> dict:
     """Load a checkpoint dict safely; ``ValueError`` for pickled code, garbage or a wrong format."""
     path = Path(path)
