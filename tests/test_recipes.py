@@ -237,6 +237,7 @@ CHAIN = {  # train/triangulation.toml's stage start -> the run of the shipped de
 PER_RUN = {  # keys a run of the chain sets for itself, not for what it learns
     "episodes", "seed", "init_policy", "threads", "num_robots", "eval_every", "eval_trials",
     "eval_other_num_robots", "keep_every", "stages", "beta_origin",
+    "average_kept",  # how the one run ends (the mean of its last kept networks), after training
 }  # fmt: skip
 
 
