@@ -772,6 +772,7 @@ def test_average_kept_ends_the_run_with_the_mean_of_its_last_kept_networks(tmp_p
     run(tmp_path / "plain", 4, resume=True, sets=["keep_every=1", "average_kept=3"])
     again = read(tmp_path / "plain" / "policy.pt")["state_dict"]
     assert all(torch.equal(again[k], final["state_dict"][k]) for k in again)
+    assert read(tmp_path / "plain" / "checkpoint.pt")["train_config"]["average_kept"] == 3
 
 
 @pytest.mark.parametrize(

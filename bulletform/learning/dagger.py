@@ -564,6 +564,7 @@ class DaggerTrainer:
             for s, h in old.items():
                 signal.signal(s, h)
         if cfg.average_kept and self.episode == cfg.episodes:
+            self._save()  # a finished run taken on with the key records the config it ends with
             self._write_average()
         summary = {
             "episodes": self.episode,
