@@ -86,15 +86,15 @@ def test_a_policy_refuses_another_tasks_maps_and_unknown_names_list_the_shipped(
 def test_former_names_load_what_they_map_to_and_warn():
     from bulletform.policy.checkpoint import policy_fingerprint
 
-    with pytest.warns(FutureWarning, match="'triangulation-scale' is a former name.*renamed"):
+    with pytest.warns(FutureWarning, match="'triangulation-scale' is a former name.*d9d0780"):
         scale = policy_fingerprint("triangulation-scale")
-    assert scale == policy_fingerprint("triangulation")  # the very same file
+    assert scale == policy_fingerprint("triangulation")  # the default, named
     with pytest.warns(FutureWarning, match="'triangulation-robust'.*retired.*de1e47b"):
         assert bulletform.load_policy("triangulation-robust").task == "triangulation"
 
 
 RECIPES = {  # shipped name -> the recipe of its last trainer run
-    "triangulation": "experiments/triangulation-chain/scale-triangulation-polish.toml",
+    "triangulation": "train/triangulation.toml",
     "triangulation-paper": "train/quick-triangulation-mean.toml",
     "line": "train/quick-line-blind.toml",
     "circle": "train/quick-circle-beacon.toml",
@@ -105,7 +105,8 @@ RECIPES = {  # shipped name -> the recipe of its last trainer run
 def test_each_shipped_network_was_trained_by_its_recipe_as_resolved(name):
     """The config recorded in ``<name>.train.json`` equals the committed recipe with its
     ``extends`` chain resolved (keys added to TrainConfig after the run count as their
-    defaults, as ``--resume`` reads them)."""
+    defaults, as ``--resume`` reads them; the machine's keys, torch threads and workers, may
+    differ)."""
     from pathlib import Path
 
     from bulletform.learning.config import TrainConfig, load_config
@@ -114,4 +115,8 @@ def test_each_shipped_network_was_trained_by_its_recipe_as_resolved(name):
     summary = json.loads((WEIGHTS_DIR / f"{name}.train.json").read_text())
     recorded = summary.get("config") or summary["members"][0]["config"]
     resolved = load_config(root / RECIPES[name]).to_dict()
-    assert {**TrainConfig().to_dict(), **recorded} == resolved
+    machine = {"threads", "workers", "ray_address"}
+    recorded = {
+        k: v for k, v in {**TrainConfig().to_dict(), **recorded}.items() if k not in machine
+    }
+    assert recorded == {k: v for k, v in resolved.items() if k not in machine}

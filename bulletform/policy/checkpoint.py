@@ -30,11 +30,12 @@ SHIPPED = {  # shipped name -> its task
     "line": "line",
     "circle": "circle",
 }  # a second network of a task ships under another name with the same task
-# former shipped names (2026-12-23): the network each now loads, and why (a warning says so)
+# former shipped names: the network each now loads, and why (a warning says so)
 ALIASES = {
     "triangulation-scale": (
         "triangulation",
-        "renamed: the same weights now ship as the default 'triangulation'",
+        "retired 2026-12-24 (its weights, the default 'triangulation' from 2026-12-22, are in "
+        "git history at commit d9d0780); the default is now train/triangulation.toml's network",
     ),
     "triangulation-robust": (
         "triangulation",

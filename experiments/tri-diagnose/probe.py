@@ -7,7 +7,7 @@ scored on the other half: ridge regression (linear) and a small MLP (128-64-3, A
 epochs), against the modular baseline's detection of the same robot (``modular.detect_robots``)
 and against predicting the fit half's mean.
 
-    python experiments/tri-diagnose/probe.py --policy triangulation-scale --starts 300
+    python experiments/tri-diagnose/probe.py --policy runs/triangulation-chain.pt --starts 300
 """
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def scores(pred: np.ndarray, true: np.ndarray) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--policy", default="triangulation-scale")
+    ap.add_argument("--policy", default="triangulation", help="shipped name or policy file")
     ap.add_argument("--num-robots", type=int, default=5)
     ap.add_argument("--starts", type=int, default=300)
     ap.add_argument("--seed", type=int, default=70_000)

@@ -10,7 +10,7 @@ its body frame (true geometry); a ridge probe fitted on half of the runs' robots
 position back on the other half (perception: how precisely do the features hold geometry?),
 next to the modular baseline's detection (``modular.detect_robots``) of the same neighbour.
 
-    python experiments/tri-diagnose/run.py --policy triangulation-scale --out experiments/tri-diagnose/scale.json
+    python experiments/tri-diagnose/run.py --policy runs/triangulation-chain.pt --out experiments/tri-diagnose/scale.json
 
 Prints the tables that ``docs/experiments.md`` quotes; writes them as JSON to ``--out``.
 """
@@ -131,7 +131,11 @@ def probe_table(probe, ridge: float = 1e-2) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--policy", default="triangulation-scale", help="shipped name or policy file")
+    ap.add_argument(
+        "--policy",
+        default="triangulation",
+        help="shipped name or policy file (docs/experiments.md quotes the 2026-12-22 default, runs/triangulation-chain.pt: git show d9d0780:bulletform/policy/weights/triangulation.pt)",
+    )
     ap.add_argument("--sizes", default="5,9,20", help="team sizes, comma-separated")
     ap.add_argument(
         "--trials", type=int, default=4, help="starts per size (seeds 1000 + 100 N + s)"
