@@ -295,7 +295,11 @@ class TrainConfig:
         }
 
     def _named(self, key: str) -> str:
-        """``key=value`` of a refused key, with the values it may take where they are few."""
+        """``key=value`` of a refused key, with the values it may take where they are few or
+        the rule it breaks where it depends on other keys."""
+        rules = {
+            "average_kept": "0, or K >= 2 with keep_every dividing episodes and K * keep_every <= episodes",
+        }
         choices = {
             "task": ("triangulation", "line", "circle"),
             "landmark_body": ("robot", "beacon"),
@@ -303,12 +307,9 @@ class TrainConfig:
             "expert": TRIANGULATION_EXPERTS,
             "gnn_aggregation": AGGREGATIONS,
         }
-        one_of = f" (one of {', '.join(map(str, choices[key]))})" if key in choices else ""
-        if key == "average_kept":
-            one_of = (
-                " (0, or K >= 2 with keep_every dividing episodes and K * keep_every <= episodes)"
-            )
-        return f"{key}={getattr(self, key)!r}{one_of}"
+        if key in choices:
+            return f"{key}={getattr(self, key)!r} (one of {', '.join(map(str, choices[key]))})"
+        return f"{key}={getattr(self, key)!r}" + (f" ({rules[key]})" if key in rules else "")
 
     def _check_stages(self) -> None:
         """``ValueError`` naming the stage and the key for a stage list that is empty, out of
