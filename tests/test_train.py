@@ -775,6 +775,37 @@ def test_average_kept_ends_the_run_with_the_mean_of_its_last_kept_networks(tmp_p
     assert read(tmp_path / "plain" / "checkpoint.pt")["train_config"]["average_kept"] == 3
 
 
+def test_batchnorm_batches_redo_the_means_statistics_and_keep_its_weights(tmp_path):
+    from bulletform.learning.dagger import kept_policy
+
+    keys = ["keep_every=1", "average_kept=3"]
+    run(tmp_path / "r", 4, sets=[*keys, "batchnorm_batches=5"])
+    read = lambda p: torch.load(p, weights_only=True)  # noqa: E731
+    kept = [read(kept_policy(tmp_path / "r", e))["state_dict"] for e in (2, 3, 4)]
+    final = read(tmp_path / "r" / "policy.pt")
+    stats = ("running_mean", "running_var", "num_batches_tracked")
+    for key, value in final["state_dict"].items():
+        if key.endswith("num_batches_tracked"):
+            assert int(value) == 5  # counted afresh over the five batches
+        elif key.endswith(stats):
+            assert not torch.allclose(value, (kept[0][key] + kept[1][key] + kept[2][key]) / 3)
+        else:  # the weights: the mean, by hand
+            expect = (kept[0][key] + kept[1][key] + kept[2][key]) / 3
+            torch.testing.assert_close(value, expect, rtol=0, atol=1e-6)
+    assert final["metadata"]["batchnorm_recomputed_from_batches"] == 5
+    # a finished run taken on with the keys draws the same batches and writes the same network
+    run(tmp_path / "plain", 4, sets=["keep_every=1"])
+    run(tmp_path / "plain", 4, resume=True, sets=[*keys, "batchnorm_batches=5"])
+    again = read(tmp_path / "plain" / "policy.pt")["state_dict"]
+    assert all(torch.equal(again[k], final["state_dict"][k]) for k in again)
+
+
+@pytest.mark.parametrize("sets", [["batchnorm_batches=4"], ["batchnorm_batches=-1"]])
+def test_batchnorm_batches_need_a_weight_average(sets):
+    with pytest.raises(ValueError, match="batchnorm_batches"):
+        load_config(SMOKE, sets)
+
+
 @pytest.mark.parametrize(
     "sets",
     [["average_kept=1", "keep_every=1"], ["average_kept=2"], ["average_kept=3", "keep_every=2"]],

@@ -126,6 +126,11 @@ class TrainConfig:
     is the mean of the last K kept networks (``policies/ep<e>.pt``, ``keep_every`` episodes
     apart, the last at the final episode; BatchNorm statistics averaged alike): one network,
     less at the mercy of its last updates. The checkpoint keeps the last weights."""
+    batchnorm_batches: int = 0
+    """with ``average_kept``: 0 = the mean network keeps its members' averaged BatchNorm
+    statistics; B >= 1: they are re-estimated for its own weights from B mini-batches of the
+    run's last data set, drawn as the last stage's updates draw them (seeded by ``seed``;
+    ``learning.batchnorm``), the weights untouched"""
     lidar_noise_std_m: float = 0.03
     """LIDAR range noise during training, metres"""
     landmark_body: str = "robot"
@@ -266,6 +271,8 @@ class TrainConfig:
                 and self.episodes % self.keep_every == 0
                 and self.average_kept * self.keep_every <= self.episodes
             ),
+            "batchnorm_batches": self.batchnorm_batches == 0
+            or (self.batchnorm_batches >= 1 and self.average_kept >= 2),
             "lidar_noise_std_m": self.lidar_noise_std_m >= 0,
             "landmark_body": self.landmark_body in ("robot", "beacon"),
             "map_frame": self.map_frame in MAP_FRAMES,
@@ -299,6 +306,7 @@ class TrainConfig:
         the rule it breaks where it depends on other keys."""
         rules = {
             "average_kept": "0, or K >= 2 with keep_every dividing episodes and K * keep_every <= episodes",
+            "batchnorm_batches": "0, or B >= 1 with average_kept >= 2",
         }
         choices = {
             "task": ("triangulation", "line", "circle"),

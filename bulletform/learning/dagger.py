@@ -23,6 +23,7 @@ from tqdm import tqdm
 from bulletform.evaluation.rollout import run_trial
 from bulletform.learning.auxiliary import AuxiliaryHead, outputs, uses_aux
 from bulletform.learning.batch import draw_one_size, draw_records, mirror_team, team_batch
+from bulletform.learning.batchnorm import recompute_batchnorm
 from bulletform.learning.collect import (
     Collector,
     collect_episode,
@@ -58,6 +59,9 @@ KEPT = "policies"  # policies/ep<e>.pt: the policy after episode e, every keep_e
 INIT_POLICY = "init_policy.json"  # provenance of the warm-start weights (TrainConfig.init_policy)
 PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their record counts
 TRAIN_FORMAT = "bulletform-train"
+BATCHNORM_STREAM = (
+    0xB47C  # the random stream of batchnorm_batches' mini-batches, apart from the updates'
+)
 
 
 def peak_rss_mb() -> float:
@@ -243,6 +247,7 @@ class DaggerTrainer:
                 "image_every",
                 "keep_every",
                 "average_kept",  # read once the run ends, from the kept networks
+                "batchnorm_batches",  # likewise
                 "fast_learner",  # the same updates up to rounding
                 "workers",  # the same data for any number of workers
                 "ray_address",
@@ -293,7 +298,22 @@ class DaggerTrainer:
             {"path": p.relative_to(self.run_dir).as_posix(), "sha256": policy_fingerprint(p)}
             for p in paths
         ]
+        if self.cfg.batchnorm_batches:
+            meta["batchnorm_recomputed_from_batches"] = self._recompute_batchnorm(model)
         save_policy(self.run_dir / POLICY, model, meta)
+
+    def _recompute_batchnorm(self, model: FormationPolicy) -> int:
+        """Re-estimate ``model``'s BatchNorm statistics from ``batchnorm_batches`` mini-batches
+        of D drawn as the last stage's updates draw them, from a generator of their own (the
+        same batches on every call: a finished run taken on with the key rewrites the same)."""
+        stage = self.cfg.at(self.episode)
+        records_of = self._mixed().records_of() if stage.batch_by_team_size else None
+        rng = np.random.default_rng([self.cfg.seed, self.episode, BATCHNORM_STREAM])
+        batches = (
+            team_batch(*self._draw_batch(rng, records_of, stage))
+            for _ in range(self.cfg.batchnorm_batches)
+        )
+        return recompute_batchnorm(model, batches)
 
     def _save(self) -> None:
         count = self.data.flush()
