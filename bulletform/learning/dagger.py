@@ -59,9 +59,6 @@ KEPT = "policies"  # policies/ep<e>.pt: the policy after episode e, every keep_e
 INIT_POLICY = "init_policy.json"  # provenance of the warm-start weights (TrainConfig.init_policy)
 PRIOR_DATA = "prior_data.json"  # the earlier runs' data sets in D and their record counts
 TRAIN_FORMAT = "bulletform-train"
-BATCHNORM_STREAM = (
-    0xB47C  # the random stream of batchnorm_batches' mini-batches, apart from the updates'
-)
 
 
 def peak_rss_mb() -> float:
@@ -304,11 +301,12 @@ class DaggerTrainer:
 
     def _recompute_batchnorm(self, model: FormationPolicy) -> int:
         """Re-estimate ``model``'s BatchNorm statistics from ``batchnorm_batches`` mini-batches
-        of D drawn as the last stage's updates draw them, from a generator of their own (the
-        same batches on every call: a finished run taken on with the key rewrites the same)."""
+        of D drawn as the last stage's updates draw them, from a generator of their own seeded
+        with ``seed`` (the episodes' are seeded with ``episode_seed``; the same batches on every
+        call, so a finished run taken on with the key rewrites the same network)."""
         stage = self.cfg.at(self.episode)
         records_of = self._mixed().records_of() if stage.batch_by_team_size else None
-        rng = np.random.default_rng([self.cfg.seed, self.episode, BATCHNORM_STREAM])
+        rng = np.random.default_rng(self.cfg.seed)
         batches = (
             team_batch(*self._draw_batch(rng, records_of, stage))
             for _ in range(self.cfg.batchnorm_batches)
