@@ -1,5 +1,6 @@
 """bulletform.marl.make_torchrl_env: TorchRL's PettingZoo wrapper around the PettingZoo view,
-checked step for step against that view on the same seed."""
+checked step for step against that view on the same seed, and the direct TorchRL env checked
+against the wrapper: the same specs and the same tensors, key for key."""
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from bulletform.marl.torchrl_env import GROUP, make_torchrl_env  # noqa: E402
 
 
 def test_the_torchrl_env_is_the_pettingzoo_view():
-    env = make_torchrl_env("triangulation", num_robots=5, observe=True)
+    env = make_torchrl_env("triangulation", num_robots=5, observe=True, wrapper=True)
     pz = FormationParallelEnv("triangulation", num_robots=5, observe=True)
     spec = env.observation_spec[GROUP, "observation"]
     assert spec["occupancy"].shape == (5, 100, 100) and spec["gso_row"].shape == (5, 5)
@@ -34,6 +35,58 @@ def test_the_torchrl_env_is_the_pettingzoo_view():
         td = td["next"]
     env.close()
     pz.close()
+
+
+def _same(a, b):
+    """Two tensordicts with the same keys, and each entry's dtype, shape and values equal."""
+    assert set(a.keys(True, True)) == set(b.keys(True, True))
+    for key in a.keys(True, True):
+        x, y = a.get(key), b.get(key)
+        assert x.dtype == y.dtype and x.shape == y.shape, key
+        assert torch.equal(x, y), key
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"num_robots": 5},
+        {  # messages age and a robot stops: the observation and info entries they add
+            "num_robots": 4,
+            "impairments": {"packet_loss": 0.3, "stops": [{"robot": 1, "at_s": 0.0}]},
+            "reward": "robot",
+        },
+    ],
+)
+def test_the_direct_env_gives_the_wrappers_specs_and_tensors(kwargs):
+    direct = make_torchrl_env("triangulation", observe=False, max_steps=4, **kwargs)
+    wrapped = make_torchrl_env("triangulation", observe=False, max_steps=4, wrapper=True, **kwargs)
+    assert type(direct).__name__ == "FormationTorchRLEnv"
+    for spec in ("full_observation_spec", "full_action_spec", "full_reward_spec", "full_done_spec"):
+        assert getattr(direct, spec) == getattr(wrapped, spec), spec
+    a, b = direct.reset(seed=5), wrapped.reset(seed=5)
+    if "impairments" in kwargs:
+        assert (GROUP, "observation", "message_age_row") in a.keys(True, True)
+        assert (GROUP, "info", "stopped") in a.keys(True, True)
+    rng = np.random.default_rng(1)
+    m = direct.full_action_spec[GROUP, "action"].shape[0]
+    for step in range(6):  # through the truncation at 4 steps and the reset after it
+        _same(a, b)
+        action = torch.from_numpy(rng.uniform(-1, 1, (m, 2)).astype(np.float32))
+        a[GROUP, "action"], b[GROUP, "action"] = action, action.clone()
+        a, b = direct.step(a), wrapped.step(b)
+        _same(a, b)
+        assert bool(a["next", "truncated"]) == (step % 4 == 3)
+        a, b = direct.step_mdp(a), wrapped.step_mdp(b)
+        if bool(a["done"]):
+            a, b = direct.reset(seed=6), wrapped.reset(seed=6)
+    # K worlds seeded by TorchRL: the same draws as K wrapped worlds
+    one = make_torchrl_env("triangulation", observe=False, num_envs=2, **kwargs)
+    two = make_torchrl_env("triangulation", observe=False, num_envs=2, wrapper=True, **kwargs)
+    one.set_seed(3)
+    two.set_seed(3)
+    _same(one.reset(), two.reset())
+    for env in (direct, wrapped, one, two):
+        env.close()
 
 
 def test_k_worlds_in_one_process_and_own_rewards():
