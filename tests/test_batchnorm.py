@@ -37,7 +37,7 @@ def _by_hand(model, batches):
             z = b0[3](F.relu(z))
             y1 = b1[0](z)
             stats[1].append((y1.mean((0, 2, 3)), y1.var((0, 2, 3), unbiased=True)))
-    return {k: [torch.stack(s).mean(0) for s in zip(*v)] for k, v in stats.items()}
+    return {k: [torch.stack(s).mean(0) for s in zip(*v, strict=True)] for k, v in stats.items()}
 
 
 def test_statistics_are_the_mean_of_the_batches_own_and_the_weights_stay():
