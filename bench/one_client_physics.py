@@ -22,9 +22,9 @@ from bulletform.sim.world import (
     RIGHT_WHEEL,
     ROBOT_URDF,
     SOLVER_ITERATIONS,
-    WHEEL_MAX_TORQUE_NM,
     WHEEL_RADIUS_M,
     World,
+    drive_wheels,
 )
 
 ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -72,14 +72,7 @@ for k, (pos, head) in enumerate(starts):
             p.setCollisionFilterGroupMask(body, link, group, group | 1, physicsClientId=one)
         for wheel in (LEFT_WHEEL, RIGHT_WHEEL):
             p.changeDynamics(body, wheel, lateralFriction=1.0, physicsClientId=one)
-        p.setJointMotorControlArray(
-            body,
-            [LEFT_WHEEL, RIGHT_WHEEL],
-            p.VELOCITY_CONTROL,
-            targetVelocities=[speed, speed],
-            forces=[WHEEL_MAX_TORQUE_NM] * 2,
-            physicsClientId=one,
-        )
+        drive_wheels(one, body, speed, speed)
 for _ in range(worlds[0].settle_substeps):
     p.stepSimulation(physicsClientId=one)
 

@@ -82,6 +82,19 @@ def _link_bounds(urdf: str, margin_m: float) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
+def drive_wheels(client: int, body: int, left_rad_s: float, right_rad_s: float) -> None:
+    """Command one P3-DX's wheel joints to ``left_rad_s``, ``right_rad_s`` rad/s (velocity
+    control, at most ``WHEEL_MAX_TORQUE_NM`` each)."""
+    p.setJointMotorControlArray(
+        body,
+        [LEFT_WHEEL, RIGHT_WHEEL],
+        p.VELOCITY_CONTROL,
+        targetVelocities=[left_rad_s, right_rad_s],
+        forces=[WHEEL_MAX_TORQUE_NM] * 2,
+        physicsClientId=client,
+    )
+
+
 class World:
     """Owns one pybullet client. ``build()`` (re)creates the scene; ``close()`` is idempotent."""
 
@@ -158,14 +171,7 @@ class World:
         """Command wheel rim speeds ``(N, 2)`` ``[u_L, u_R]`` in m/s."""
         omega = np.asarray(wheel_mps, dtype=float) / WHEEL_RADIUS_M
         for body, (wl, wr) in zip(self.robots, omega, strict=True):
-            p.setJointMotorControlArray(
-                body,
-                [LEFT_WHEEL, RIGHT_WHEEL],
-                p.VELOCITY_CONTROL,
-                targetVelocities=[wl, wr],
-                forces=[WHEEL_MAX_TORQUE_NM] * 2,
-                physicsClientId=self.client,
-            )
+            drive_wheels(self.client, body, wl, wr)
 
     def place(self, k: int, x: float, y: float, heading: float) -> None:
         """Move robot ``k`` to axle centre ``(x, y)`` m, heading rad, at rest (a robot joining
