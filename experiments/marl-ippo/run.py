@@ -9,6 +9,14 @@ N = 5 seeds (1500, 1501, ...) for 60 s with the deterministic policy and reports
 of ``reports/scale/trials.jsonl`` on the same seeds.
 
     python experiments/marl-ippo/run.py --frames 12000 --out experiments/marl-ippo
+
+With ``--checkpoint-every F`` BenchMARL checkpoints the experiment every F frames under
+``--out`` (the last two kept) and ``curve.csv`` grows by a row per iteration as it runs;
+``--resume`` takes the run on from its newest checkpoint (weights, optimisers, frame count;
+the worlds start afresh), dropping the curve's rows after it, so an interrupted run loses at most
+F frames:
+
+    python experiments/marl-ippo/run.py --frames 300000 --frames-per-batch 1200 --checkpoint-every 12000 --resume --out runs/marl-ippo-300k
 """
 
 from __future__ import annotations
@@ -35,25 +43,52 @@ from bulletform.marl.torchrl_env import GROUP, make_torchrl_env
 ROOT = Path(__file__).resolve().parents[2]
 
 
-class Curve(Callback):
-    """Each iteration: frames so far, wall s, mean robot reward and mean E_g/d* collected."""
+FIELDS = ["frames", "wall_s", "mean_robot_reward", "mean_formation_error"]
 
-    def __init__(self):
+
+class Curve(Callback):
+    """Each iteration: frames so far, wall s (over every invocation), mean robot reward and
+    mean E_g/d* collected; each row appended to ``path`` as it comes, after ``rows`` (those of
+    earlier invocations)."""
+
+    def __init__(self, path: Path, rows: list[dict]):
         super().__init__()
-        self.rows: list[dict] = []
-        self.t0 = time.time()
+        self.path, self.rows = path, list(rows)
+        self.t0 = time.time() - (float(rows[-1]["wall_s"]) if rows else 0.0)
+        with open(path, "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=FIELDS)
+            writer.writeheader()
+            writer.writerows(self.rows)
 
     def on_batch_collected(self, batch: TensorDictBase):
         err = batch["next", GROUP, "info", "formation_error"].float().mean().item()
         reward = batch["next", GROUP, "reward"].float().mean().item()
-        self.rows.append(
-            {
-                "frames": self.experiment.total_frames,
-                "wall_s": round(time.time() - self.t0, 1),
-                "mean_robot_reward": reward,
-                "mean_formation_error": err,
-            }
-        )
+        row = {
+            "frames": self.experiment.total_frames,
+            "wall_s": round(time.time() - self.t0, 1),
+            "mean_robot_reward": reward,
+            "mean_formation_error": err,
+        }
+        self.rows.append(row)
+        with open(self.path, "a", newline="") as fh:
+            csv.DictWriter(fh, fieldnames=FIELDS).writerow(row)
+
+
+def newest_checkpoint(out: Path) -> tuple[Path, int] | None:
+    """The newest BenchMARL checkpoint under ``out`` and its frame count, or None."""
+    found = [(int(c.stem.split("_")[-1]), c) for c in out.glob("*/checkpoints/checkpoint_*.pt")]
+    if not found:
+        return None
+    frames, path = max(found)
+    return path, frames
+
+
+def earlier_rows(path: Path, frames: int) -> list[dict]:
+    """The rows of ``curve.csv`` up to ``frames`` (those after a checkpoint are redone)."""
+    if not path.exists():
+        return []
+    with open(path, newline="") as fh:
+        return [r for r in csv.DictReader(fh) if int(r["frames"]) <= frames]
 
 
 def cnn_config() -> CnnConfig:
@@ -73,10 +108,17 @@ def train(args, out: Path):
     cfg.on_policy_n_envs_per_worker = 2
     cfg.on_policy_minibatch_size = 200
     cfg.on_policy_n_minibatch_iters = 4
-    cfg.evaluation, cfg.loggers, cfg.create_json, cfg.checkpoint_at_end = False, [], False, False
+    cfg.evaluation, cfg.loggers, cfg.create_json = False, [], False
+    cfg.checkpoint_interval = args.checkpoint_every
+    cfg.checkpoint_at_end = args.checkpoint_every > 0
+    cfg.keep_checkpoints_num = 2
     cfg.save_folder = str(out)
     cfg.sampling_device = cfg.train_device = "cpu"
-    curve = Curve()
+    newest = newest_checkpoint(out) if args.resume else None
+    if newest is not None:
+        cfg.restore_file = str(newest[0])
+        print(f"resuming from {newest[0]} ({newest[1]} frames)")
+    curve = Curve(out / "curve.csv", earlier_rows(out / "curve.csv", newest[1]) if newest else [])
     exp = Experiment(
         task=task,
         algorithm_config=IppoConfig.get_from_yaml(),
@@ -123,16 +165,22 @@ def main():
     ap.add_argument("--starts", type=int, default=5, help="evaluation starts (seeds 1500, ...)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, default=ROOT / "experiments/marl-ippo")
+    ap.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=0,
+        help="checkpoint every this many frames, a multiple of --frames-per-batch (0: never)",
+    )
+    ap.add_argument("--resume", action="store_true", help="go on from the newest checkpoint")
     args = ap.parse_args()
+    if args.checkpoint_every < 0 or args.checkpoint_every % args.frames_per_batch:
+        ap.error("--checkpoint-every must be 0 or a multiple of --frames-per-batch")
     torch.set_num_threads(2)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     exp, task, rows = train(args, args.out)
-    train_s = time.time() - t0
-    with open(args.out / "curve.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    train_s = float(rows[-1]["wall_s"]) if rows else time.time() - t0  # over every invocation
+    rows = [{k: float(v) if k != "frames" else int(v) for k, v in r.items()} for r in rows]
     seeds = [1500 + k for k in range(args.starts)]
     ippo = evaluate(exp, task, seeds)
     dagger = dagger_rows(seeds)
