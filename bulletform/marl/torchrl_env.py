@@ -68,8 +68,8 @@ def make_torchrl_env(
 class FormationTorchRLEnv(EnvBase):
     """One world of ``task`` as a TorchRL env written against the PettingZoo view directly:
     the same specs, keys and values as TorchRL's ``PettingZooWrapper`` around that view (tested
-    step for step), without the wrapper's per-robot spec indexing (about 6.5 ms a step at N = 5,
-    docs/experiments.md). Batch ``[]``; the group ``robots`` has batch ``[M]``, the mobile robots.
+    step for step), without the wrapper's per-robot spec indexing (at N = 5 with the LIDAR on,
+    6.7 against 57.7 ms a step; docs/experiments.md). Batch ``[]``; the group ``robots`` has batch ``[M]``, the mobile robots.
 
     Like the wrapper, it resets once when built (to read the info keys) and ``set_seed(s)``
     resets with seed ``s``; ``reset(seed=...)`` passes the seed on. The episode ends, for every
