@@ -241,15 +241,27 @@ PER_RUN = {  # keys a run of the chain sets for itself, not for what it learns
 }  # fmt: skip
 
 
-def test_the_default_networks_one_run_recipe_is_its_six_run_lineage():
+TAIL = 561  # the recipe's last stage: the sixth run's settings and data set at half its lr
+
+
+def test_the_default_networks_one_run_recipe_is_its_six_run_lineage_and_a_tail():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     one_run = load_config(root / "train/triangulation.toml")
     starts = sorted(CHAIN)
-    assert [s["start"] for s in one_run.stages] == starts[1:]
-    assert all(s["new_data_set"] for s in one_run.stages)
-    ends = starts[1:] + [one_run.episodes + 1]
+    assert [s["start"] for s in one_run.stages] == starts[1:] + [TAIL]
+    new_sets = [s.get("new_data_set", False) for s in one_run.stages]
+    assert new_sets == [True] * (len(starts) - 1) + [False]
+    ends = starts[1:] + [TAIL]
+    # the tail: the last lineage run's every setting but the learning rate, halved
+    last, tail = one_run.at(TAIL - 1).to_dict(), one_run.at(TAIL).to_dict()
+    assert tail["lr"] == last["lr"] / 2 == 1e-5
+    same = lambda d: {k: v for k, v in d.items() if k != "lr" and k not in PER_RUN}  # noqa: E731
+    assert same(tail) == same(last)
+    assert one_run.episodes - TAIL + 1 == 30
+    # the shipped network's run (runs/tri-tail, experiments/tri-tail/) had this config
+    assert load_config(root / "experiments/tri-tail/tail-lr1e-5.toml").to_dict() == one_run.to_dict()
     for start, end in zip(starts, ends, strict=True):
         run = load_config(root / CHAIN[start])
         assert end - start == run.episodes, CHAIN[start]
