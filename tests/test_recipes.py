@@ -261,7 +261,9 @@ def test_the_default_networks_one_run_recipe_is_its_six_run_lineage_and_a_tail()
     assert same(tail) == same(last)
     assert one_run.episodes - TAIL + 1 == 30
     # the shipped network's run (runs/tri-tail, experiments/tri-tail/) had this config
-    assert load_config(root / "experiments/tri-tail/tail-lr1e-5.toml").to_dict() == one_run.to_dict()
+    assert (
+        load_config(root / "experiments/tri-tail/tail-lr1e-5.toml").to_dict() == one_run.to_dict()
+    )
     for start, end in zip(starts, ends, strict=True):
         run = load_config(root / CHAIN[start])
         assert end - start == run.episodes, CHAIN[start]
