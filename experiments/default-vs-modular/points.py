@@ -4,7 +4,7 @@ the network against its own clean median (the default env, no impairments).
 
 For each team size and point: each controller's median Ē_g/d* and success@10 %, the network's
 ratio to its clean median, and how many starts the network ends lower and higher than the
-baseline, with an exact two-sided sign test (ties left out). Markdown on stdout:
+baseline, with compare's exact two-sided sign test (ties left out). Markdown on stdout:
 
     python experiments/default-vs-modular/points.py reports/robustness
 """
@@ -13,18 +13,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import statistics
 from collections import defaultdict
 from pathlib import Path
 
-
-def sign_p(wins: int, losses: int) -> float:
-    """P(a split at least this uneven | each start a fair coin), two-sided."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    return min(1.0, 2.0 * sum(math.comb(n, i) for i in range(min(wins, losses) + 1)) / 2**n)
+from bulletform.evaluation.compare import sign_test
 
 
 def label(impairments: str | dict | None) -> str:
@@ -61,7 +54,7 @@ def table(rows: list[dict], network: str, baseline: str, n: int) -> str:
         out.append(
             f"| {point} | {100 * mb:.2f} %, {sb} / {len(seeds)} | ×{mb / clean:.2f} "
             f"| {100 * statistics.median(ea):.2f} %, {sa} / {len(seeds)} "
-            f"| {lower} of {len(seeds)} (higher on {higher}) | {sign_p(lower, higher):.3g} |"
+            f"| {lower} of {len(seeds)} (higher on {higher}) | {sign_test(lower, higher):.3g} |"
         )
     return "\n".join(out)
 
