@@ -172,10 +172,13 @@ def main():
         help="checkpoint every this many frames, a multiple of --frames-per-batch (0: never)",
     )
     ap.add_argument("--resume", action="store_true", help="go on from the newest checkpoint")
+    ap.add_argument("--threads", type=int, default=2, help="torch threads (1 beside other work)")
     args = ap.parse_args()
     if args.checkpoint_every < 0 or args.checkpoint_every % args.frames_per_batch:
         ap.error("--checkpoint-every must be 0 or a multiple of --frames-per-batch")
-    torch.set_num_threads(2)
+    if args.threads < 1:
+        ap.error("--threads must be >= 1")
+    torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
     exp, task, rows = train(args, args.out)
