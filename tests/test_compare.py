@@ -158,3 +158,20 @@ def test_group_title_names_faults_and_start_apart():
         f"impairments `{noisy}`, start lattice"
     )
     assert _group_title(("triangulation", 9, 60.0, 0.0, noisy, "")).endswith(f"`{noisy}`")
+
+
+def test_several_groups_are_pooled_into_one_sign_test(tmp_path):
+    # N = 8: B lower on seeds 1, 2, higher on 3; N = 9: B lower on 1, 2, 3, tied on 4.
+    a = [_row(s, e, n=8) for s, e in ((1, 0.05), (2, 0.06), (3, 0.02))]
+    a += [_row(s, 0.04, n=9) for s in (1, 2, 3, 4)]
+    b = [_row(s, e, n=8) for s, e in ((1, 0.01), (2, 0.02), (3, 0.03))]
+    b += [_row(s, e, n=9) for s, e in ((1, 0.01), (2, 0.02), (3, 0.03), (4, 0.04))]
+    c = [_row(s, 0.5, n=n) for n in (8, 9) for s in (1, 2, 3, 4)]
+    fa, fb, fc = (_folder(tmp_path, x, r) for x, r in (("a", a), ("b", b), ("c", c)))
+    text = compare([Source(fa), Source(fb), Source(fc)])
+    assert "## All 2 groups: 7 starts" in text
+    # B: 5 lower, 1 higher (the tie left out): 2 * (1 + 6) / 64
+    assert f"| B | lower on 5, higher on 1; sign test p = {2 * 7 / 64:.3g} |" in text
+    assert f"| C | lower on 0, higher on 7; sign test p = {2 / 128:.3g} |" in text
+    one = compare([Source(fa), Source(_folder(tmp_path, "d", b[:3]))])
+    assert "## All" not in one  # a single group has nothing to pool

@@ -11,7 +11,8 @@ two policies run with the same ``--seed`` and ``--trials`` compare start by star
 
 It prints, per group of starts, each start's Ē_g/d* (%), then median, mean ± SD, success@10 %
 and the worst start of each source, and for every source after the first how many starts it
-ends lower and higher than the first, with an exact two-sided sign test.
+ends lower and higher than the first, with an exact two-sided sign test; where there are several
+groups, a last section pools every group's starts into one such test.
 """
 
 from __future__ import annotations

@@ -3,7 +3,8 @@
 Rows of ``trials.jsonl`` pair up when they share task, team size, seed, duration, hand-over and
 impairments (the controller and the group differ); each source reports median, mean ± SD and success@10 %
 over the paired starts, and every source after the first is set against the first by an exact
-two-sided sign test on Ē_g/d* (pure functions; the CLI is ``python -m bulletform compare``).
+two-sided sign test on Ē_g/d*, per group of starts and, where there are several groups, over
+all of them (pure functions; the CLI is ``python -m bulletform compare``).
 """
 
 from __future__ import annotations
@@ -208,6 +209,7 @@ def compare(sources: list[Source], per_start: bool = True) -> str:
                 "them, read the pairing statistically"
             )
     out += [""] + [f"Note: {n}." for n in notes] + ([""] if notes else [])
+    pooled = [[0, 0] for _ in sources]  # per source: lower, higher than A over every group
     for group, keys in groups.items():
         out += [f"## {_group_title(group)}: {len(keys)} starts", ""]
         errors = [[100 * t[k]["group_error"] for k in keys] for t in tables]
@@ -236,6 +238,20 @@ def compare(sources: list[Source], per_start: bool = True) -> str:
             out += [
                 f"| {lab} | {s.n} | {s.median:.2f} | {s.mean:.2f} ± {s.sd:.2f} | "
                 f"{s.success_10} / {s.n} | {s.worst:.2f} | {versus} |"
+            ]
+        out += [""]
+        for j, e in enumerate(errors[1:], start=1):
+            pooled[j][0] += sum(b < a for a, b in zip(errors[0], e, strict=True))
+            pooled[j][1] += sum(b > a for a, b in zip(errors[0], e, strict=True))
+    if len(groups) > 1:
+        total = sum(len(keys) for keys in groups.values())
+        out += [f"## All {len(groups)} groups: {total} starts", ""]
+        out += ["| source | against A |", "|---|---|"]
+        for j in range(1, len(sources)):
+            lower, higher = pooled[j]
+            out += [
+                f"| {labels[j]} | lower on {lower}, higher on {higher}; "
+                f"sign test p = {sign_test(lower, higher):.3g} |"
             ]
         out += [""]
     return "\n".join(out)
