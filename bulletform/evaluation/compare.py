@@ -233,6 +233,8 @@ def compare(sources: list[Source], per_start: bool = True) -> str:
             if j:
                 lower = sum(b < a for a, b in zip(errors[0], e, strict=True))
                 higher = sum(b > a for a, b in zip(errors[0], e, strict=True))
+                pooled[j][0] += lower
+                pooled[j][1] += higher
                 p = sign_test(lower, higher)
                 versus = f"lower on {lower}, higher on {higher}; sign test p = {p:.3g}"
             out += [
@@ -240,9 +242,6 @@ def compare(sources: list[Source], per_start: bool = True) -> str:
                 f"{s.success_10} / {s.n} | {s.worst:.2f} | {versus} |"
             ]
         out += [""]
-        for j, e in enumerate(errors[1:], start=1):
-            pooled[j][0] += sum(b < a for a, b in zip(errors[0], e, strict=True))
-            pooled[j][1] += sum(b > a for a, b in zip(errors[0], e, strict=True))
     if len(groups) > 1:
         total = sum(len(keys) for keys in groups.values())
         out += [f"## All {len(groups)} groups: {total} starts", ""]
