@@ -132,9 +132,12 @@ def train(args, out: Path):
     return exp, task, curve.rows
 
 
-def evaluate(exp, task, seeds: list[int]) -> list[float]:
-    """Ē_g/d* (last 20 s of 60 s) of the deterministic policy from each seed's start."""
-    out = []
+def evaluate(exp, task, seeds: list[int]) -> tuple[list[float], dict[str, float]]:
+    """Ē_g/d* (last 20 s of 60 s) of the deterministic policy from each seed's start, and what its
+    tanh-Gaussian head did over those rollouts: the mean pre-tanh loc and scale, the largest
+    spread of loc across the robots of one step (0: the actions ignore the maps), and the share
+    of wheel commands within 0.01 of a bound (saturated)."""
+    out, locs, scales, spread, saturated = [], [], [], [], []
     for s in seeds:
         env = make_torchrl_env("triangulation", num_robots=5, max_steps=1200)
         env = TransformedEnv(env, Compose(*task.get_env_transforms(env)))
@@ -142,8 +145,19 @@ def evaluate(exp, task, seeds: list[int]) -> list[float]:
             td = env.rollout(1200, policy=exp.policy, tensordict=env.reset(seed=s))
         err = td["next", GROUP, "info", "formation_error"][:, 0].float().numpy().ravel()
         out.append(float(np.mean(err[-400:])))
+        loc, scale = td[GROUP, "loc"].float(), td[GROUP, "scale"].float()  # (T, N, 2)
+        locs.append(loc.mean().item())
+        scales.append(scale.mean().item())
+        spread.append((loc.amax(dim=1) - loc.amin(dim=1)).max().item())
+        saturated.append((td[GROUP, "action"].abs() > 0.99).float().mean().item())
         env.close()
-    return out
+    head = {
+        "mean_loc": float(np.mean(locs)),
+        "mean_scale": float(np.mean(scales)),
+        "max_loc_spread": float(np.max(spread)),
+        "saturated_share": float(np.mean(saturated)),
+    }
+    return out, head
 
 
 def dagger_rows(seeds: list[int]) -> dict[int, float]:
@@ -185,7 +199,7 @@ def main():
     train_s = float(rows[-1]["wall_s"]) if rows else time.time() - t0  # over every invocation
     rows = [{k: float(v) if k != "frames" else int(v) for k, v in r.items()} for r in rows]
     seeds = [1500 + k for k in range(args.starts)]
-    ippo = evaluate(exp, task, seeds)
+    ippo, head = evaluate(exp, task, seeds)
     dagger = dagger_rows(seeds)
     _figure(rows, dagger, args.out / "curve.png")
     lines = [
@@ -214,6 +228,11 @@ def main():
         "",
         f"Medians: IPPO {100 * statistics.median(ippo):.2f} %, DAgger "
         f"{100 * statistics.median(dagger.values()):.2f} %.",
+        "",
+        "The deterministic policy's tanh-Gaussian head over those rollouts (pre-tanh units): mean "
+        f"loc {head['mean_loc']:.3f}, mean scale {head['mean_scale']:.3f}, largest spread of loc "
+        f"across one step's robots {head['max_loc_spread']:.3f} (0: the actions ignore the maps); "
+        f"wheel commands within 0.01 of a bound: {100 * head['saturated_share']:.1f} %.",
     ]
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
