@@ -299,3 +299,43 @@ def test_train_recipes_repeat_at_most_a_quarter_of_their_setting_lines():
     total = sum(len(v) for v in lines.values())
     repeated = sum(files_with[s] > 1 for v in lines.values() for s in v)
     assert len(files) >= 5 and repeated / total <= 0.25, (repeated, total)
+
+
+def test_more_stages_are_appended_to_the_parents_stages(tmp_path):
+    write(
+        tmp_path / "base.toml",
+        "episodes = 30\n[[stages]]\nstart = 11\nlr = 1e-4\n[[stages]]\nstart = 21\nlr = 5e-5\n",
+    )
+    write(
+        tmp_path / "lever.toml",
+        'extends = "base.toml"\nepisodes = 40\n[[more_stages]]\nstart = 31\nlr = 1e-5\n',
+    )
+    values = read_recipe(tmp_path / "lever.toml")
+    assert [s["start"] for s in values["stages"]] == [11, 21, 31]
+    assert [s["lr"] for s in values["stages"]] == [1e-4, 5e-5, 1e-5]
+    assert "more_stages" not in values
+    # the parent is read as it stands: its own stages are untouched
+    assert [s["start"] for s in read_recipe(tmp_path / "base.toml")["stages"]] == [11, 21]
+    # an appended stage that starts before the parent's last is out of order, named by number
+    write(tmp_path / "early.toml", 'extends = "base.toml"\n[[more_stages]]\nstart = 15\n')
+    with pytest.raises(ValueError, match="stage 3"):
+        load_config(tmp_path / "early.toml")
+
+
+def test_more_stages_without_a_parent_or_beside_stages_is_refused(tmp_path):
+    write(tmp_path / "base.toml", "episodes = 30\n")
+    write(tmp_path / "orphan.toml", "episodes = 30\n[[more_stages]]\nstart = 11\n")
+    with pytest.raises(ValueError, match="name one with extends"):
+        read_recipe(tmp_path / "orphan.toml")
+    write(
+        tmp_path / "both.toml",
+        'extends = "base.toml"\n[[stages]]\nstart = 5\n[[more_stages]]\nstart = 11\n',
+    )
+    with pytest.raises(ValueError, match="not both"):
+        read_recipe(tmp_path / "both.toml")
+    write(tmp_path / "flat.toml", 'extends = "base.toml"\nmore_stages = 3\n')
+    with pytest.raises(ValueError, match=r"expected \[\[more_stages\]\] tables"):
+        read_recipe(tmp_path / "flat.toml")
+    # a parent without stages: the appended ones are the run's stages
+    write(tmp_path / "first.toml", 'extends = "base.toml"\n[[more_stages]]\nstart = 11\n')
+    assert load_config(tmp_path / "first.toml").stages == ({"start": 11},)
