@@ -114,6 +114,8 @@ def train(args, out: Path):
     cfg.keep_checkpoints_num = 2
     cfg.save_folder = str(out)
     cfg.sampling_device = cfg.train_device = "cpu"
+    if args.lr is not None:
+        cfg.lr = args.lr
     newest = newest_checkpoint(out) if args.resume else None
     if newest is not None:
         cfg.restore_file = str(newest[0])
@@ -128,6 +130,9 @@ def train(args, out: Path):
         config=cfg,
         callbacks=[curve],
     )
+    if args.normalize_advantage:  # BenchMARL builds ClipPPOLoss with normalize_advantage=False
+        for loss in exp.losses.values():
+            loss.normalize_advantage = True
     exp.run()
     return exp, task, curve.rows
 
@@ -186,12 +191,20 @@ def main():
         help="checkpoint every this many frames, a multiple of --frames-per-batch (0: never)",
     )
     ap.add_argument("--resume", action="store_true", help="go on from the newest checkpoint")
+    ap.add_argument(
+        "--normalize-advantage",
+        action="store_true",
+        help="standardise each mini-batch's advantages in the PPO loss (BenchMARL's IPPO: off)",
+    )
+    ap.add_argument("--lr", type=float, default=None, help="Adam lr (BenchMARL's default: 5e-5)")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (1 beside other work)")
     args = ap.parse_args()
     if args.checkpoint_every < 0 or args.checkpoint_every % args.frames_per_batch:
         ap.error("--checkpoint-every must be 0 or a multiple of --frames-per-batch")
     if args.threads < 1:
         ap.error("--threads must be >= 1")
+    if args.lr is not None and not args.lr > 0:
+        ap.error("--lr must be > 0")
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -206,7 +219,8 @@ def main():
         "# IPPO (BenchMARL) on the triangulation, 5 robots",
         "",
         f"`python experiments/marl-ippo/run.py --frames {args.frames} --frames-per-batch "
-        f"{args.frames_per_batch} --episode-steps {args.episode_steps}`: {exp.total_frames} frames "
+        f"{args.frames_per_batch} --episode-steps {args.episode_steps}{_levers(args)}`: "
+        f"{exp.total_frames} frames "
         f'in {train_s / 60:.1f} min of training and collection; reward `reward="robot"`.',
         "",
         "| frames | wall s | mean robot reward | mean E_g/d* of the batch |",
@@ -236,6 +250,12 @@ def main():
     ]
     (args.out / "summary.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+
+
+def _levers(args) -> str:
+    """The command line's options that change IPPO's settings, as typed."""
+    out = " --normalize-advantage" if args.normalize_advantage else ""
+    return out + (f" --lr {args.lr:g}" if args.lr is not None else "")
 
 
 def _figure(rows, dagger, path):
