@@ -339,3 +339,21 @@ def test_more_stages_without_a_parent_or_beside_stages_is_refused(tmp_path):
     # a parent without stages: the appended ones are the run's stages
     write(tmp_path / "first.toml", 'extends = "base.toml"\n[[more_stages]]\nstart = 11\n')
     assert load_config(tmp_path / "first.toml").stages == ({"start": 11},)
+
+
+def test_the_fine_tune_control_holds_the_recipes_last_stage_settings():
+    """``experiments/tri-finetune/control.toml`` folds the recipe's stages into flat keys: at the
+    recipe's last episode every setting is the same but the run's own (its length, evaluation,
+    starting weights and β's origin)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    recipe = load_config(root / "train/triangulation.toml")
+    last = recipe.at(recipe.episodes).to_dict()
+    control = load_config(root / "experiments/tri-finetune/control.toml").to_dict()
+    own = {"episodes", "eval_every", "init_policy", "beta_origin"}
+    assert set(last) == set(control)
+    assert {k: v for k, v in control.items() if k not in own} == {
+        k: v for k, v in last.items() if k not in own
+    }
+    assert control["init_policy"] == "triangulation"
