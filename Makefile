@@ -35,7 +35,8 @@ lint: $(STAMP)
 train: $(STAMP)
 	$(PY) -m bulletform train --config train/paper.toml --run-dir runs/paper-triangulation --resume-if-exists
 
-# the default triangulation network's curriculum, seven stages in one run (3.70 h measured on 2 cores)
+# the default triangulation network's curriculum, seven stages in one run (3.70 h measured on the
+# 2-core machine with one torch thread, beside evaluations; docs/experiments.md, "Shipped")
 train-default: $(STAMP)
 	$(PY) -m bulletform train --config train/triangulation.toml --run-dir runs/triangulation --resume-if-exists
 
