@@ -450,6 +450,41 @@ def test_forward_deadband_stops_a_creeping_team(tmp_path, creeping_policy):
     assert np.allclose(row["final_positions"], row["start_positions"], atol=0.005)
 
 
+def test_action_smoothing_low_passes_each_robot_command():
+    """u_t = a u_(t-1) + (1 - a) pi_t per robot, by hand from the unfiltered network's outputs;
+    the first step after reset, and a new team size, take pi_t as it is."""
+    from bulletform.policy.checkpoint import load_policy
+
+    rng = np.random.default_rng(0)
+
+    def obs(n):
+        gso = (rng.random((n, n)) < 0.5).astype(np.float32)
+        gso = np.triu(gso, 1) + np.triu(gso, 1).T
+        return {"occupancy": (rng.random((n, 100, 100)) < 0.02).astype(np.uint8), "gso": gso}
+
+    raw, smooth = load_policy("triangulation"), load_policy("triangulation", action_smoothing=0.75)
+    o1, o2, o3 = obs(5), obs(5), obs(4)
+    p1, p2, p3 = raw.act(o1), raw.act(o2), raw.act(o3)
+    assert not np.allclose(p1, p2, atol=1e-3)  # the check below can tell the filter from none
+    assert np.allclose(smooth.act(o1), p1, atol=1e-6)
+    assert np.allclose(smooth.act(o2), 0.75 * p1 + 0.25 * p2, atol=1e-6)
+    assert np.allclose(smooth.act(o3), p3, atol=1e-6)  # another team: no old command to mix
+    smooth.reset()
+    assert np.allclose(smooth.act(o2), p2, atol=1e-6)
+    for bad in (-0.1, 1.0, True, "0.5"):
+        with pytest.raises(ValueError, match="action_smoothing"):
+            load_policy("triangulation", action_smoothing=bad)
+
+
+def test_action_smoothing_cli_refuses_bad_input(capsys):
+    assert main(["--controller", "expert", "--trials", "1", "--action-smoothing", "0.5"]) == 2
+    assert "learned policy" in capsys.readouterr().err
+    assert main(["--policy", "triangulation", "--trials", "1", "--action-smoothing", "1"]) == 2
+    assert "action_smoothing" in capsys.readouterr().err
+    assert main(["--config", "evaluate/default.toml", "--action-smoothing", "0.5"]) == 2
+    assert "one-off" in capsys.readouterr().err
+
+
 def test_forward_deadband_cli_refuses_bad_input(capsys):
     assert main(["--controller", "expert", "--trials", "1", "--forward-deadband", "0.05"]) == 2
     assert "learned policy" in capsys.readouterr().err

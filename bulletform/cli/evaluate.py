@@ -110,6 +110,14 @@ def _how_it_drives(g) -> None:
         help="one-off learned run: each robot zeroes its forward command when it is below F of "
         "full wheel speed (an output stage after the network; default 0 = off)",
     )
+    g.add_argument(
+        "--action-smoothing",
+        type=float,
+        default=None,
+        metavar="A",
+        help="one-off learned run: each robot low-passes its own commands, u_t = A u_(t-1) + "
+        "(1 - A) pi_t, an output stage after the network (default 0 = off)",
+    )
 
 
 def _how_it_runs(g) -> None:
@@ -217,6 +225,12 @@ def one_off_trials(args) -> list:
         if ctrl == "expert":
             raise ValueError("--forward-deadband needs a learned policy")
         check_deadband(args.forward_deadband)
+    if args.action_smoothing:
+        from bulletform.policy.runtime import check_smoothing
+
+        if ctrl == "expert":
+            raise ValueError("--action-smoothing needs a learned policy")
+        check_smoothing(args.action_smoothing)
     impairments = ""
     if args.impairments:
         from bulletform.impairments import Impairments
@@ -238,6 +252,7 @@ def one_off_trials(args) -> list:
             duration,
             handover_s=args.handover,
             forward_deadband=args.forward_deadband or 0.0,
+            action_smoothing=args.action_smoothing or 0.0,
             expert=args.expert if ctrl == "expert" else "paper",
             impairments=impairments,
         )
@@ -283,6 +298,7 @@ def bad_arguments(args) -> str | None:
     """What is wrong with the command line, before anything runs (``None``: nothing)."""
     one_off_only = (
         (args.forward_deadband, "--forward-deadband"),
+        (args.action_smoothing, "--action-smoothing"),
         (args.expert != "paper", "--expert"),
         (args.impairments, "--impairments"),
     )

@@ -41,6 +41,7 @@ class Trial:
     animate: bool = False  # also render the episode for episode.gif (not part of the key)
     handover_s: float = 0.0  # > 0: the expert drives until then, the policy after (a hold test)
     forward_deadband: float = 0.0  # > 0: the policy's forward dead band (Policy)
+    action_smoothing: float = 0.0  # > 0: the policy's command filter (Policy)
     expert: str = "paper"  # the triangulation teacher of an expert trial (env keyword ``expert``)
     impairments: str = ""  # JSON of the env keyword ``impairments`` ("" = none)
     start: str = ""  # "" = the seed's random start; "lattice" = an exact triangulation (hold row)
@@ -55,6 +56,7 @@ class Trial:
         key += f"|expert-{self.expert}" if self.expert != "paper" else ""
         key += f"|impairments{self.impairments}" if self.impairments else ""
         key += f"|start-{self.start}" if self.start else ""
+        key += f"|smoothing{self.action_smoothing}" if self.action_smoothing else ""
         return key + (f"|deadband{self.forward_deadband}" if self.forward_deadband else "")
 
 
@@ -218,14 +220,20 @@ def _controller_of(trial: Trial, extra: dict) -> Any:
     elif trial.controller != "expert":
         extra["policy_sha256"] = policy_fingerprint(trial.controller)
         # a rewritten file is reloaded
-        cache_key = (trial.controller, extra["policy_sha256"], trial.forward_deadband)
+        stages = (trial.forward_deadband, trial.action_smoothing)
+        cache_key = (trial.controller, extra["policy_sha256"], *stages)
         if cache_key not in _POLICIES:
             _POLICIES[cache_key] = load_policy(
-                trial.controller, fast=True, forward_deadband=trial.forward_deadband
+                trial.controller,
+                fast=True,
+                forward_deadband=trial.forward_deadband,
+                action_smoothing=trial.action_smoothing,
             )
         controller = _POLICIES[cache_key]
         if trial.forward_deadband:
             extra["forward_deadband"] = trial.forward_deadband
+        if trial.action_smoothing:
+            extra["action_smoothing"] = trial.action_smoothing
         if controller.task not in (None, trial.task):
             raise ValueError(
                 f"policy {trial.controller!r} was trained for {controller.task!r}, not {trial.task!r}"

@@ -19,7 +19,11 @@ from pathlib import Path
 import torch
 
 from bulletform.policy.model import FormationPolicy, PolicyConfig
-from bulletform.policy.runtime import Policy, check_deadband  # noqa: F401  (load_policy's type; re-exported)
+from bulletform.policy.runtime import (  # noqa: F401  (load_policy's type; re-exported)
+    Policy,
+    check_deadband,
+    check_smoothing,
+)
 
 FORMAT = "bulletform-policy"
 VERSION = 1
@@ -199,12 +203,15 @@ def policy_fingerprint(name_or_path: str | Path) -> str:
 
 
 def load_policy(
-    name_or_path: str | Path, fast: bool = False, forward_deadband: float = 0.0
+    name_or_path: str | Path,
+    fast: bool = False,
+    forward_deadband: float = 0.0,
+    action_smoothing: float = 0.0,
 ) -> Policy:
     """A shipped name (``"triangulation"``, ``"line"``, ``"circle"``) or a policy file path → :class:`Policy`.
 
     Training writes ``policy.pt`` in this format beside its resumable ``checkpoint.pt``.
-    ``forward_deadband``: see :class:`Policy`.
+    ``forward_deadband``, ``action_smoothing``: output stages, see :class:`Policy`.
     """
     path = resolve(name_or_path)
     data = read_checkpoint(path)
@@ -213,4 +220,5 @@ def load_policy(
         data.get("metadata", {}),
         fast=fast,
         forward_deadband=forward_deadband,
+        action_smoothing=action_smoothing,
     )

@@ -27,6 +27,13 @@ def check_deadband(value) -> float:
     return float(value)
 
 
+def check_smoothing(value) -> float:
+    """A command filter's weight on the previous command: a number in [0, 1)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1:
+        raise ValueError(f"action_smoothing must be a number in [0, 1), got {value!r}")
+    return float(value)
+
+
 KEPT_STEPS = 200  # steps of team features a policy keeps for old messages (10 s)
 
 
@@ -38,6 +45,9 @@ class Policy:
     ``forward_deadband`` (default 0 = off): each robot zeroes the forward part of its own action
     when it is below this fraction of full speed (:func:`~bulletform.kinematics.forward_deadband`),
     a local output stage after the network (README "Holding versus reaching": it did not help).
+    ``action_smoothing`` a (default 0 = off): each robot low-passes its own commands,
+    ``u_t = a u_(t-1) + (1 - a) pi_t`` (the network's output ``pi_t``; the first step of an
+    episode, after :meth:`reset`, takes ``pi_t`` as it is), before the dead band.
     """
 
     def __init__(
@@ -46,6 +56,7 @@ class Policy:
         metadata: dict | None = None,
         fast: bool = False,
         forward_deadband: float = 0.0,
+        action_smoothing: float = 0.0,
     ):
         self.models = [m.eval() for m in (model if isinstance(model, list) else [model])]
         if not self.models:
@@ -53,6 +64,8 @@ class Policy:
         self.model = self.models[0]  # the network (the first member of an ensemble)
         self.metadata = metadata or {}
         self.forward_deadband = check_deadband(forward_deadband)
+        self.action_smoothing = check_smoothing(action_smoothing)
+        self._last_command: np.ndarray | None = None  # the last command (action_smoothing)
         self.task = self.metadata.get("task")
         # environment keywords the policy was trained with (e.g. landmark_body); evaluation uses them
         self.env_kwargs = dict(self.metadata.get("env_kwargs") or {})
@@ -133,6 +146,11 @@ class Policy:
         else:
             acts = [m.act_batched(occ, gso) for m in self.models]
         out = acts[0] if len(acts) == 1 else np.mean(acts, axis=0).astype(np.float32)
+        if self.action_smoothing:
+            a, last = self.action_smoothing, self._last_command
+            if last is not None and last.shape == out.shape:  # else a new team: start afresh
+                out = (a * last + (1 - a) * out).astype(np.float32)
+            self._last_command = out
         return forward_deadband(out, self.forward_deadband)
 
     def reset(self, max_age: int = KEPT_STEPS) -> None:
@@ -140,6 +158,7 @@ class Policy:
         message, in steps, that it can act on (at least the env's
         ``Impairments.message_max_age_steps``, 20 by default)."""
         self._step = 0
+        self._last_command = None  # the filter's state (action_smoothing)
         self._max_age = int(max_age)
         self._history: list[deque[torch.Tensor]] = [
             deque(maxlen=self._max_age + 1) for _ in self.models
