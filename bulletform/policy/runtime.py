@@ -44,10 +44,12 @@ class Policy:
     every member (each with its own feature exchange) and applies the mean of their actions.
     ``forward_deadband`` (default 0 = off): each robot zeroes the forward part of its own action
     when it is below this fraction of full speed (:func:`~bulletform.kinematics.forward_deadband`),
-    a local output stage after the network (README "Holding versus reaching": it did not help).
+    a local output stage after the network (docs/experiments.md, "A forward dead band": it did not
+    help).
     ``action_smoothing`` a (default 0 = off): each robot low-passes its own commands,
     ``u_t = a u_(t-1) + (1 - a) pi_t`` (the network's output ``pi_t``; the first step of an
-    episode, after :meth:`reset`, takes ``pi_t`` as it is), before the dead band.
+    episode, after :meth:`reset`, takes ``pi_t`` as it is), before the dead band
+    (docs/experiments.md, "Lever: a command filter": it did not help either).
     """
 
     def __init__(
