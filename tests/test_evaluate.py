@@ -476,21 +476,20 @@ def test_action_smoothing_low_passes_each_robot_command():
             load_policy("triangulation", action_smoothing=bad)
 
 
-def test_action_smoothing_cli_refuses_bad_input(capsys):
-    assert main(["--controller", "expert", "--trials", "1", "--action-smoothing", "0.5"]) == 2
+@pytest.mark.parametrize(
+    "flag, good, bad, name",
+    [
+        ("--forward-deadband", "0.05", "-1", "forward_deadband"),
+        ("--action-smoothing", "0.5", "1", "action_smoothing"),
+    ],
+)
+def test_output_stage_cli_refuses_bad_input(capsys, flag, good, bad, name):
+    """The policy's output stages: learned one-off runs only, values checked by the Policy's rule."""
+    assert main(["--controller", "expert", "--trials", "1", flag, good]) == 2
     assert "learned policy" in capsys.readouterr().err
-    assert main(["--policy", "triangulation", "--trials", "1", "--action-smoothing", "1"]) == 2
-    assert "action_smoothing" in capsys.readouterr().err
-    assert main(["--config", "evaluate/default.toml", "--action-smoothing", "0.5"]) == 2
-    assert "one-off" in capsys.readouterr().err
-
-
-def test_forward_deadband_cli_refuses_bad_input(capsys):
-    assert main(["--controller", "expert", "--trials", "1", "--forward-deadband", "0.05"]) == 2
-    assert "learned policy" in capsys.readouterr().err
-    assert main(["--policy", "triangulation", "--trials", "1", "--forward-deadband", "-1"]) == 2
-    assert "forward_deadband" in capsys.readouterr().err
-    assert main(["--config", "evaluate/default.toml", "--forward-deadband", "0.05"]) == 2
+    assert main(["--policy", "triangulation", "--trials", "1", flag, bad]) == 2
+    assert name in capsys.readouterr().err
+    assert main(["--config", "evaluate/default.toml", flag, good]) == 2
     assert "one-off" in capsys.readouterr().err
 
 

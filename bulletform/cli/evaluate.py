@@ -219,18 +219,16 @@ def one_off_trials(args) -> list:
         raise ValueError("--expert picks the teacher of a triangulation expert run")
     if args.handover and (ctrl == "expert" or args.handover >= duration):
         raise ValueError("--handover needs a learned policy and must be shorter than --duration")
-    if args.forward_deadband:
-        from bulletform.policy.runtime import check_deadband
+    from bulletform.policy.runtime import check_deadband, check_smoothing
 
-        if ctrl == "expert":
-            raise ValueError("--forward-deadband needs a learned policy")
-        check_deadband(args.forward_deadband)
-    if args.action_smoothing:
-        from bulletform.policy.runtime import check_smoothing
-
-        if ctrl == "expert":
-            raise ValueError("--action-smoothing needs a learned policy")
-        check_smoothing(args.action_smoothing)
+    for value, flag, check in (  # the policy's output stages
+        (args.forward_deadband, "--forward-deadband", check_deadband),
+        (args.action_smoothing, "--action-smoothing", check_smoothing),
+    ):
+        if value:
+            if ctrl == "expert":
+                raise ValueError(f"{flag} needs a learned policy")
+            check(value)
     impairments = ""
     if args.impairments:
         from bulletform.impairments import Impairments

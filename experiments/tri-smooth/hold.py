@@ -1,9 +1,8 @@
 """The hold row (an exact triangulation, 30 s) for a network with the command filter.
 
-A scale protocol's controllers take no output stages, so this builds the hold block's trials by
-hand, the same starts as ``[[blocks]] start = "lattice"`` with ``base_seed = 1000`` (seed
-1000 + 100 N + s), with ``Policy(action_smoothing=A)`` on every robot, and runs them through the
-evaluator (``trials.jsonl`` rows that ``python -m bulletform compare`` pairs with a report's hold
+A scale protocol's controllers take no output stages, so this builds the hold block's trials
+with the protocol's own builder (``[[blocks]] start = "lattice"``, ``base_seed = 1000``), sets
+``Policy(action_smoothing=A)`` on every one, and runs them through the evaluator (``trials.jsonl`` rows that ``python -m bulletform compare`` pairs with a report's hold
 rows):
 
     python experiments/tri-smooth/hold.py --smoothing 0.8 --out experiments/tri-smooth/report-a0.8-hold
@@ -13,30 +12,20 @@ from __future__ import annotations
 
 import argparse
 import statistics
+from dataclasses import replace
 from pathlib import Path
 
 from bulletform.evaluation.protocol import Trial, check_policies, run_trials
-from bulletform.evaluation.scale import HOLD
+from bulletform.evaluation.scale import build_scale_trials
 
 
 def hold_trials(
     policy: str, smoothing: float, sizes: list[int], trials: int, duration_s: float
 ) -> list[Trial]:
     """The hold block's trials of ``policy`` with the command filter ``smoothing``."""
-    return [
-        Trial(
-            HOLD,
-            "triangulation",
-            policy,
-            n,
-            1000 + 100 * n + s,
-            duration_s,
-            start="lattice",
-            action_smoothing=smoothing,
-        )
-        for n in sizes
-        for s in range(trials)
-    ]
+    block = {"sizes": sizes, "trials": trials, "duration_s": duration_s, "start": "lattice"}
+    cfg = {"controllers": [policy], "record_first": False, "blocks": [block]}
+    return [replace(t, action_smoothing=smoothing) for t in build_scale_trials(cfg)]
 
 
 def main() -> None:
