@@ -195,6 +195,13 @@ class TrainConfig:
     ray_address: str = ""
     """an existing Ray cluster to run the workers on (e.g. ``auto`` on a cluster node, or
     ``ray://head:10001``); empty = start a local Ray with ``workers`` CPUs"""
+    collect_ahead: bool = False
+    """collect each round in a child process while the learner runs the previous round's
+    updates, so a round costs about the larger of its collection and its updates, not their sum
+    (on 2 cores set ``threads = 1``); each round is then driven by the weights from before the
+    previous round's updates (one round older than with false, the run's first two rounds by its
+    initial weights). The data and weights differ from false's, but not with timing, and a
+    resumed run equals an unbroken one. Needs ``workers = 0``; may not change on resume"""
     impairments: dict = field(default_factory=dict)
     """faults drawn per episode (``docs/impairments.md``): each field a value or a range
     ``[low, high]`` drawn uniformly per episode (step counts as integers), by a generator of its
@@ -292,6 +299,7 @@ class TrainConfig:
             "episodes_per_round": self.episodes_per_round >= 1,
             "workers": self.workers >= 0,
             "ray_address": not self.ray_address or self.workers > 0,
+            "collect_ahead": not (self.collect_ahead and self.workers > 0),
             "prior_data": not (self.prior_data and self.team_sizes),
             "impairments": isinstance(self.impairments, dict),
             "impairments_per_episode": isinstance(self.impairments, dict)
@@ -307,6 +315,7 @@ class TrainConfig:
         rules = {
             "average_kept": "0, or K >= 2 with keep_every dividing episodes and K * keep_every <= episodes",
             "batchnorm_batches": "0, or B >= 1 with average_kept >= 2",
+            "collect_ahead": "needs workers = 0",
         }
         choices = {
             "task": ("triangulation", "line", "circle"),

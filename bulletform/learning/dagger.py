@@ -51,7 +51,7 @@ from bulletform.policy.sparse_blocks import SparseTrainingForward
 from bulletform.tasks import task_class
 
 if TYPE_CHECKING:
-    from bulletform.learning.workers import RayCollectors
+    from bulletform.learning.workers import ProcessCollector, RayCollectors
 
 CHECKPOINT = "checkpoint.pt"
 POLICY = "policy.pt"
@@ -113,6 +113,9 @@ class DaggerTrainer:
         self.n = self.collector.n
         self.mobile = self.collector.mobile
         self.workers: RayCollectors | None = None  # started on the first round that needs them
+        self.ahead: ProcessCollector | None = None  # collect_ahead's child process, likewise
+        # collect_ahead: the weights the round after the last checkpoint is collected with
+        self.ahead_weights: dict[str, torch.Tensor] | None = None
         torch.manual_seed(config.seed)
         self.model = FormationPolicy(
             PolicyConfig(hops=config.gnn_hops, aggregation=config.gnn_aggregation)
@@ -261,6 +264,7 @@ class DaggerTrainer:
             self.aux.load_state_dict(data["aux"])
         self.episode = int(data["episode"])
         self.history = json.loads(data["history"])
+        self.ahead_weights = data.get("ahead_weights")
         self._resume_count = int(data["dataset_count"])
 
     def _only_later_stages_differ(self, saved: dict, done: int) -> bool:
@@ -327,6 +331,7 @@ class DaggerTrainer:
                 "train_config": self.cfg.to_dict(),
                 "history": json.dumps(self.history),
                 **({"aux": self.aux.state_dict()} if self.aux is not None else {}),
+                **({"ahead_weights": self.ahead_weights} if self.ahead_weights else {}),
             },
             self.run_dir / CHECKPOINT,
         )
@@ -365,7 +370,9 @@ class DaggerTrainer:
         else here, one after the other); their snapshots appended to the data set in episode
         order once all are in. Returns each episode's statistics and generator, in order."""
         cfg = self.cfg
-        if cfg.workers:
+        if cfg.collect_ahead:
+            results = self._ahead_result(episodes)
+        elif cfg.workers:
             if self.workers is None:
                 from bulletform.learning.workers import RayCollectors
 
@@ -385,6 +392,26 @@ class DaggerTrainer:
             rng.bit_generator.state = state
             out.append((stats, rng))
         return out
+
+    def _ahead_result(self, episodes: list[int]) -> list[tuple]:
+        """``collect_ahead``: the round from the child process; the run's first round, or the
+        first after a resume, is submitted here, with the weights its checkpoint recorded."""
+        if self.ahead is None:
+            from bulletform.learning.workers import ProcessCollector
+
+            self.ahead = ProcessCollector(self.cfg)
+        if self.ahead.pending != episodes:
+            weights = self.ahead_weights
+            self.ahead.submit(episodes, weights if weights is not None else self.model.state_dict())
+        return self.ahead.result()
+
+    def _submit_ahead(self, episodes: list[int]) -> None:
+        """``collect_ahead``: the next round (``episodes``, none at the run's end or on a stop)
+        goes to the child with the weights as they are before this round's updates; they are
+        checkpointed with the round, so a resume collects it with the same ones."""
+        self.ahead_weights = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+        if episodes and self.ahead is not None:
+            self.ahead.submit(episodes, self.ahead_weights)
 
     def _mixed(self) -> MixedTeamDataset:
         """D of a run with ``team_sizes`` (records of several sizes)."""
@@ -552,13 +579,19 @@ class DaggerTrainer:
                 episodes = list(range(first, min(first + cfg.episodes_per_round, cfg.episodes + 1)))
                 self._next_data_set(first)
                 tc = time.time()
-                if cfg.episodes_per_round == 1 and not cfg.workers:  # Algorithm 1 as written
+                if cfg.episodes_per_round == 1 and not (cfg.workers or cfg.collect_ahead):
                     rng = np.random.default_rng([cfg.seed, first])
                     torch.manual_seed(episode_seed(cfg.seed, first))
                     done = [(self.collect(first, rng), rng)]
                 else:
                     done = self.collect_round(episodes)
                 collect_s = (time.time() - tc) / len(episodes)  # a round's time, shared
+                if cfg.collect_ahead:  # the next round is collected during these updates
+                    nxt = episodes[-1] + 1
+                    last = min(nxt + cfg.episodes_per_round, cfg.episodes + 1)
+                    self._submit_ahead([] if stop.set else list(range(nxt, last)))
+                    for stats, _ in done:  # the wait; collect_s is the child's own time
+                        stats["wait_s"] = collect_s
                 round_samples = sum(stats["samples"] for stats, _ in done)
                 for e, (stats, rng) in zip(episodes, done, strict=True):
                     torch.manual_seed(episode_seed(cfg.seed, e))
@@ -566,7 +599,15 @@ class DaggerTrainer:
                     loss = self.update(rng, e) if self.D.count else float("nan")
                     update_s = time.time() - tu
                     self.episode = e
-                    self._log(e, stats, loss, collect_s, update_s, round_samples, len(episodes))
+                    self._log(
+                        e,
+                        stats,
+                        loss,
+                        stats.pop("collect_s", collect_s),
+                        update_s,
+                        round_samples,
+                        len(episodes),
+                    )
                     bar.set_postfix(
                         beta=f"{stats['beta']:.2f}",
                         loss=f"{loss:.4f}",
@@ -596,6 +637,9 @@ class DaggerTrainer:
         return summary
 
     def close(self) -> None:
+        if self.ahead is not None:
+            self.ahead.close()
+            self.ahead = None
         if self.workers is not None:
             self.workers.close()
             self.workers = None

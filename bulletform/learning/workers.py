@@ -1,5 +1,7 @@
-"""DAgger collection on Ray workers: each worker owns a :class:`~bulletform.learning.collect.Collector`
-(its own pybullet world) and runs the episodes of a round with that round's weights.
+"""DAgger collection outside the learner's process: on Ray workers, each owning a
+:class:`~bulletform.learning.collect.Collector` (its own pybullet world) and running the episodes
+of a round with that round's weights, or in one child process that collects the next round
+while the learner updates (``collect_ahead``, :class:`ProcessCollector`).
 
 The learner sends the weights once per round, hands episodes to idle workers and stores the
 results by episode index, so the data set it builds is the same for any number of workers. A
@@ -9,7 +11,11 @@ written to the data set.
 
 from __future__ import annotations
 
+import multiprocessing
+import signal
 import socket
+import time
+import traceback
 from collections.abc import Mapping
 from typing import Any
 
@@ -139,3 +145,89 @@ class RayCollectors:
         self.actors = []
         if self.started and self.ray.is_initialized():
             self.ray.shutdown()
+
+
+def _serve(conn, config: dict) -> None:
+    """The child process of :class:`ProcessCollector`: rounds ``(episodes, weights)`` in, each
+    episode's ``(arrays, stats, rng_state)`` out (``stats["collect_s"]``: its wall time), until
+    ``None`` or the parent's end of the pipe closes. Ctrl-C is the trainer's to handle."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    worker = CollectWorker(config)
+    while True:
+        try:
+            message = conn.recv()
+        except (EOFError, OSError):
+            return
+        if message is None:
+            return
+        episodes, weights = message
+        try:
+            out = []
+            for e in episodes:
+                t0 = time.time()
+                arrays, stats, state = worker.run(e, weights)
+                stats["collect_s"] = time.time() - t0
+                out.append((arrays, stats, state))
+            conn.send(("ok", out))
+        except Exception:  # noqa: BLE001  (sent to the trainer, which raises it)
+            conn.send(("error", traceback.format_exc()))
+
+
+class ProcessCollector:
+    """One :class:`CollectWorker` in a child process (``multiprocessing``'s spawn, no Ray), so
+    that a round's episodes are collected while the learner does its updates: :meth:`submit`
+    a round with the weights to drive it, later :meth:`result` waits for it."""
+
+    def __init__(self, config: TrainConfig):
+        ctx = multiprocessing.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(
+            target=_serve, args=(child, config.to_dict()), daemon=True, name="bulletform-collect"
+        )
+        self.proc.start()
+        child.close()
+        self.pending: list[int] | None = None  # the episodes being collected
+
+    def submit(self, episodes: list[int], weights: Mapping[str, torch.Tensor]) -> None:
+        """Start collecting ``episodes`` with ``weights`` (a state dict, copied)."""
+        if self.pending is not None:
+            raise RuntimeError(f"episodes {self.pending} are still being collected")
+        try:
+            self.conn.send((list(episodes), {k: v.detach().clone() for k, v in weights.items()}))
+        except OSError as exc:  # a broken pipe: the child is gone
+            raise self._died(list(episodes)) from exc
+        self.pending = list(episodes)
+
+    def result(self) -> list[tuple]:
+        """The submitted round's ``(arrays, stats, rng_state)`` per episode, in order."""
+        if self.pending is None:
+            raise RuntimeError("no round was submitted")
+        episodes, self.pending = self.pending, None
+        try:
+            status, payload = self.conn.recv()
+        except (EOFError, OSError) as exc:
+            raise self._died(episodes) from exc
+        if status != "ok":
+            raise RuntimeError(f"episodes {episodes}: collection failed in its process:\n{payload}")
+        return payload
+
+    def _died(self, episodes: list[int]) -> RuntimeError:
+        self.proc.join(timeout=1)
+        return RuntimeError(
+            f"episodes {episodes}: the collection process died (exit code {self.proc.exitcode});"
+            " nothing of this round was written (resume reruns it)"
+        )
+
+    def close(self) -> None:
+        """Stop the child (one still collecting is terminated: its round is dropped)."""
+        if self.proc.is_alive():
+            try:
+                self.conn.send(None)
+            except OSError:
+                pass
+            self.proc.join(timeout=0 if self.pending is not None else 5)
+            if self.proc.is_alive():
+                self.proc.terminate()
+                self.proc.join()
+        self.conn.close()
+        self.pending = None
