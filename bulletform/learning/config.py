@@ -198,10 +198,11 @@ class TrainConfig:
     collect_ahead: bool = False
     """collect each round in a child process while the learner runs the previous round's
     updates, so a round costs about the larger of its collection and its updates, not their sum
-    (on 2 cores set ``threads = 1``); each round is then driven by the weights from before the
-    previous round's updates (one round older than with false, the run's first two rounds by its
-    initial weights). The data and weights differ from false's, but not with timing, and a
-    resumed run equals an unbroken one. Needs ``workers = 0``; may not change on resume"""
+    (with ``threads = 2`` on 2 cores 0.86 times the wall time, docs/training.md); each round is
+    then driven by the weights from before the previous round's updates (one round older than
+    with false, the run's first two rounds by its initial weights). The data and weights differ
+    from false's, but not with timing, and a resumed run equals an unbroken one. Needs
+    ``workers = 0``; may not change on resume"""
     impairments: dict = field(default_factory=dict)
     """faults drawn per episode (``docs/impairments.md``): each field a value or a range
     ``[low, high]`` drawn uniformly per episode (step counts as integers), by a generator of its
