@@ -6,27 +6,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from smoke_training import SMOKE, assert_same_run, train_smoke
 
 from bulletform.learning.collect import Collector, collect_episode
 from bulletform.learning.config import load_config
-from bulletform.learning.dagger import DaggerTrainer
 from bulletform.learning.workers import ProcessCollector
 from bulletform.policy.model import FormationPolicy
 
 pytestmark = pytest.mark.slow  # trainer runs with a child process
 
-SMOKE = "train/smoke.toml"
 FP32 = ["bf16=false", "threads=1"]  # the learner drives via FastPolicy, as in test_workers.py
 
 
 def _train(run_dir, episodes, sets=(), resume=False):
-    cfg = load_config(SMOKE, [f"episodes={episodes}", *FP32, *sets])
-    t = DaggerTrainer(cfg, run_dir, resume=resume)
-    try:
-        t.train()
-        return t.history
-    finally:
-        t.close()
+    return train_smoke(run_dir, episodes, [*FP32, *sets], resume)
 
 
 def _policy(run_dir) -> dict:
@@ -74,11 +67,7 @@ def test_a_resumed_run_equals_an_unbroken_one(tmp_path):
     _train(tmp_path / "whole", 4, ["collect_ahead=true"])
     _train(tmp_path / "broken", 2, ["collect_ahead=true"])  # stops with round 3 in flight
     _train(tmp_path / "broken", 4, ["collect_ahead=true"], resume=True)
-    a, b = _policy(tmp_path / "whole"), _policy(tmp_path / "broken")
-    assert all(torch.equal(a[k], b[k]) for k in a)
-    for name in ("maps.bin", "gso.bin", "actions.bin"):
-        x, y = (tmp_path / d / "dataset" / name for d in ("whole", "broken"))
-        assert x.read_bytes() == y.read_bytes(), name
+    assert_same_run(tmp_path / "whole", tmp_path / "broken")
     with pytest.raises(ValueError, match="collect_ahead"):  # it may not change on resume
         _train(tmp_path / "broken", 5, ["collect_ahead=false"], resume=True)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from smoke_training import SMOKE, assert_same_run, train_smoke
 
 from bulletform.learning.config import load_config
 from bulletform.learning.dagger import DaggerTrainer
@@ -12,7 +13,6 @@ from bulletform.learning.dagger import DaggerTrainer
 # training on Ray workers (the module shares one Ray instance)
 pytestmark = [pytest.mark.slow, pytest.mark.ray]
 
-SMOKE = "train/smoke.toml"
 ROUND = [
     "episodes_per_round=2",
     "bf16=false",
@@ -21,24 +21,7 @@ ROUND = [
 
 
 def _train(run_dir, episodes, sets=(), resume=False):
-    cfg = load_config(SMOKE, [f"episodes={episodes}", *ROUND, *sets])
-    t = DaggerTrainer(cfg, run_dir, resume=resume)
-    try:
-        t.train()
-        return t.history
-    finally:
-        t.close()
-
-
-def _same_run(a, b):
-    ca = torch.load(a / "checkpoint.pt", weights_only=True)
-    cb = torch.load(b / "checkpoint.pt", weights_only=True)
-    assert ca["episode"] == cb["episode"]
-    assert ca["dataset_count"] == cb["dataset_count"]
-    for k in ca["policy"]:
-        assert torch.equal(ca["policy"][k], cb["policy"][k]), k
-    for name in ("maps.bin", "gso.bin", "actions.bin"):
-        assert (a / "dataset" / name).read_bytes() == (b / "dataset" / name).read_bytes(), name
+    return train_smoke(run_dir, episodes, [*ROUND, *sets], resume)
 
 
 def test_an_unreachable_ray_address_is_a_clear_error(tmp_path):
@@ -92,12 +75,12 @@ def test_one_and_two_workers_give_the_in_process_run(tmp_path, local_ray):
     _train(tmp_path / "k0", 4)
     _train(tmp_path / "k1", 4, ["workers=1"])
     _train(tmp_path / "k2", 4, ["workers=2"])
-    _same_run(tmp_path / "k0", tmp_path / "k1")
-    _same_run(tmp_path / "k0", tmp_path / "k2")
+    assert_same_run(tmp_path / "k0", tmp_path / "k1")
+    assert_same_run(tmp_path / "k0", tmp_path / "k2")
     # a run interrupted after its first round resumes with another K and ends the same
     _train(tmp_path / "mixed", 2, ["workers=2"])
     _train(tmp_path / "mixed", 4, ["workers=0"], resume=True)
-    _same_run(tmp_path / "k0", tmp_path / "mixed")
+    assert_same_run(tmp_path / "k0", tmp_path / "mixed")
 
 
 def test_mixed_team_sizes_and_impairments_on_two_workers_give_the_in_process_run(

@@ -2,8 +2,8 @@
 
 A scale protocol's controllers take no output stages, so this builds the hold block's trials
 with the protocol's own builder (``[[blocks]] start = "lattice"``, ``base_seed = 1000``), sets
-``Policy(action_smoothing=A)`` on every one, and runs them through the evaluator (``trials.jsonl`` rows that ``python -m bulletform compare`` pairs with a report's hold
-rows):
+``Policy(action_smoothing=A)`` on every one, and runs them through the evaluator
+(``trials.jsonl`` rows that ``python -m bulletform compare`` pairs with a report's hold rows):
 
     python experiments/tri-smooth/hold.py --smoothing 0.8 --out experiments/tri-smooth/report-a0.8-hold
 """
