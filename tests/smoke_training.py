@@ -11,12 +11,15 @@ from bulletform.learning.dagger import DaggerTrainer
 SMOKE = "train/smoke.toml"
 
 
-def train_smoke(run_dir, episodes: int, sets=(), resume: bool = False) -> list[dict]:
-    """Train ``episodes`` episodes of the smoke config with ``sets`` into ``run_dir``; its history."""
+def train_smoke(
+    run_dir, episodes: int, sets=(), resume: bool = False, stop_after: int | None = None
+) -> list[dict]:
+    """Train ``episodes`` episodes of the smoke config with ``sets`` into ``run_dir`` (stopping
+    after episode ``stop_after`` if given); its history."""
     cfg = load_config(SMOKE, [f"episodes={episodes}", *sets])
     t = DaggerTrainer(cfg, run_dir, resume=resume)
     try:
-        t.train()
+        t.train(stop_after=stop_after)
         return t.history
     finally:
         t.close()

@@ -18,8 +18,8 @@ pytestmark = pytest.mark.slow  # trainer runs with a child process
 FP32 = ["bf16=false", "threads=1"]  # the learner drives via FastPolicy, as in test_workers.py
 
 
-def _train(run_dir, episodes, sets=(), resume=False):
-    return train_smoke(run_dir, episodes, [*FP32, *sets], resume)
+def _train(run_dir, episodes, sets=(), resume=False, stop_after=None):
+    return train_smoke(run_dir, episodes, [*FP32, *sets], resume, stop_after)
 
 
 def _policy(run_dir) -> dict:
@@ -68,6 +68,11 @@ def test_a_resumed_run_equals_an_unbroken_one(tmp_path):
     _train(tmp_path / "broken", 2, ["collect_ahead=true"])  # stops with round 3 in flight
     _train(tmp_path / "broken", 4, ["collect_ahead=true"], resume=True)
     assert_same_run(tmp_path / "whole", tmp_path / "broken")
+    # stopped by stop_after, the config unchanged: no round is submitted past it
+    _train(tmp_path / "branch", 4, ["collect_ahead=true"], stop_after=2)
+    assert torch.load(tmp_path / "branch/checkpoint.pt", weights_only=True)["episode"] == 2
+    _train(tmp_path / "branch", 4, ["collect_ahead=true"], resume=True)
+    assert_same_run(tmp_path / "whole", tmp_path / "branch")
     with pytest.raises(ValueError, match="collect_ahead"):  # it may not change on resume
         _train(tmp_path / "broken", 5, ["collect_ahead=false"], resume=True)
 

@@ -357,3 +357,24 @@ def test_the_fine_tune_control_holds_the_recipes_last_stage_settings():
         k: v for k, v in last.items() if k not in own
     }
     assert control["init_policy"] == "triangulation"
+
+
+def test_the_last_stage_beta_0_lever_is_the_recipe_but_for_its_last_stages_beta():
+    """``experiments/tri-beta0-last/beta0.toml`` restates the recipe's stages whole: every stage
+    equals ``train/triangulation.toml``'s, and the last adds only ``beta_start = 0``, so from
+    episode 561 on no robot follows its teacher (β = 0) and every other setting is the recipe's."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    recipe = load_config(root / "train/triangulation.toml")
+    lever = load_config(root / "experiments/tri-beta0-last/beta0.toml")
+    assert lever.stages[:-1] == recipe.stages[:-1]
+    assert lever.stages[-1] == {**recipe.stages[-1], "beta_start": 0.0}
+    for e in (1, 300, 400, 500, 560):
+        assert lever.at(e).to_dict() == recipe.at(e).to_dict()
+    assert recipe.at(561).beta(561) > 0.1 and lever.at(561).beta(575) == 0.0
+    own = {"beta_start", "beta_origin"}
+    a, b = recipe.at(590).to_dict(), lever.at(590).to_dict()
+    assert {k: v for k, v in a.items() if k not in own} == {
+        k: v for k, v in b.items() if k not in own
+    }

@@ -187,6 +187,32 @@ def test_run_dir_and_resume_refusals(tmp_path, capsys):
 
 
 @pytest.mark.slow
+def test_stop_after_stops_at_that_episode_and_a_resume_ends_as_an_unbroken_run(tmp_path, capsys):
+    """``--stop-after E`` ends the invocation (exit 0) once episode E is checkpointed, the
+    config unchanged; a copy taken there and resumed ends as a run never stopped."""
+    import shutil
+
+    from smoke_training import assert_same_run
+
+    args = ["--config", SMOKE, "--set", "episodes=3", "--set", "threads=1"]
+    r = tmp_path / "r"
+    assert main([*args, "--run-dir", str(r), "--stop-after", "2"]) == 0
+    assert torch.load(r / "checkpoint.pt", weights_only=True)["episode"] == 2
+    summary = json.loads((r / "train_summary.json").read_text())
+    assert summary["invocations"][-1]["episodes"] == 2
+    assert not summary["invocations"][-1]["interrupted"]
+    before = (r / "train_summary.json").read_text()
+    for bad in ("2", "3", "7"):  # not after the run's episode 2, or not before its last (3)
+        assert main([*args, "--run-dir", str(r), "--resume", "--stop-after", bad]) == 2
+        assert f"--stop-after {bad} must lie after" in capsys.readouterr().err
+    assert (r / "train_summary.json").read_text() == before  # nothing written
+    shutil.copytree(r, tmp_path / "branch")
+    assert main([*args, "--run-dir", str(tmp_path / "branch"), "--resume"]) == 0
+    run(tmp_path / "whole", 3)
+    assert_same_run(tmp_path / "whole", tmp_path / "branch")
+
+
+@pytest.mark.slow
 def test_resume_accepts_runs_from_before_a_config_key_existed(tmp_path):
     run(tmp_path / "r", 1)
     path = tmp_path / "r" / "checkpoint.pt"

@@ -46,6 +46,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="resume when --run-dir holds a checkpoint, else start (used by `make train`)",
     )
     ap.add_argument(
+        "--stop-after",
+        type=int,
+        metavar="EPISODE",
+        help="stop once this episode is checkpointed, the config unchanged (to branch a lever "
+        "from a copy of the run there; --resume takes the run on to its episodes)",
+    )
+    ap.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key"
     )
     return ap
@@ -82,6 +89,15 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    stop_after = args.stop_after
+    if stop_after is not None and not trainer.episode < stop_after < cfg.episodes:
+        trainer.close()
+        print(
+            f"error: --stop-after {stop_after} must lie after the run's episode {trainer.episode} "
+            f"and before its last, episodes = {cfg.episodes}",
+            file=sys.stderr,
+        )
+        return 2
     t0 = time.time()
     summary_path = Path(args.run_dir) / "train_summary.json"
     record = json.loads(summary_path.read_text()) if summary_path.exists() else {"invocations": []}
@@ -103,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
 
     write()
     try:
-        summary = trainer.train(checkpointed)
+        summary = trainer.train(checkpointed, stop_after=args.stop_after)
     finally:
         trainer.close()
     summary["peak_rss_mb"] = peak_rss_mb()

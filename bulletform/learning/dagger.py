@@ -565,16 +565,25 @@ class DaggerTrainer:
         self.history.append(row)
         self._keep()
 
-    def train(self, on_checkpoint=None) -> dict:
+    def train(self, on_checkpoint=None, stop_after: int | None = None) -> dict:
         """Run DAgger episodes until ``cfg.episodes`` (or SIGINT / SIGTERM, after the episode in
-        hand); ``on_checkpoint(episode)``, if given, is called after every checkpoint."""
+        hand); ``on_checkpoint(episode)``, if given, is called after every checkpoint.
+        ``stop_after`` stops once that episode is checkpointed (with ``episodes_per_round`` > 1
+        at the end of the round that holds it), the config unchanged, so a lever can branch
+        from a copy of the run at that episode and the run itself be taken on with ``--resume``."""
         cfg = self.cfg
+        if stop_after is not None and not self.episode < stop_after < cfg.episodes:
+            raise ValueError(
+                f"stop_after = {stop_after} must lie after the run's episode {self.episode} "
+                f"and before its last, episodes = {cfg.episodes}"
+            )
+        limit = cfg.episodes if stop_after is None else stop_after
         stop = _StopFlag()
         old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
         t0 = time.time()
         bar = tqdm(total=cfg.episodes, initial=self.episode, desc=f"DAgger {cfg.task}", unit="ep")
         try:
-            while self.episode < cfg.episodes and not stop.set:
+            while self.episode < limit and not stop.set:
                 first = self.episode + 1
                 episodes = list(range(first, min(first + cfg.episodes_per_round, cfg.episodes + 1)))
                 self._next_data_set(first)
@@ -589,7 +598,8 @@ class DaggerTrainer:
                 if cfg.collect_ahead:  # the next round is collected during these updates
                     nxt = episodes[-1] + 1
                     last = min(nxt + cfg.episodes_per_round, cfg.episodes + 1)
-                    self._submit_ahead([] if stop.set else list(range(nxt, last)))
+                    more = not stop.set and nxt <= limit
+                    self._submit_ahead(list(range(nxt, last)) if more else [])
                     for stats, _ in done:  # the wait; collect_s is the child's own time
                         stats["wait_s"] = collect_s
                 round_samples = sum(stats["samples"] for stats, _ in done)
