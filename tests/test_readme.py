@@ -25,3 +25,16 @@ def test_readme_snippet_runs(k, capsys):
     out = capsys.readouterr().out
     if k < 2:
         assert "E_g/d* = " in out
+
+
+def test_every_experiment_folder_is_named_in_the_experiments_index():
+    """``experiments/README.md`` indexes the folder: each ``experiments/<name>/`` appears there
+    as ``<name>/`` (alone or in a table row), so a reader of a fresh clone finds what it holds."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "experiments"
+    text = (root / "README.md").read_text()
+    folders = sorted(d.name for d in root.iterdir() if d.is_dir() and d.name != "__pycache__")
+    missing = [n for n in folders if not re.search(rf"(?<![\w-]){re.escape(n)}/", text)]
+    assert len(folders) > 20 and not missing, missing
