@@ -260,10 +260,10 @@ def test_the_default_networks_one_run_recipe_is_its_six_run_lineage_and_a_tail()
     same = lambda d: {k: v for k, v in d.items() if k != "lr" and k not in PER_RUN}  # noqa: E731
     assert same(tail) == same(last)
     assert one_run.episodes - TAIL + 1 == 30
-    # the shipped network's run (runs/tri-tail, experiments/tri-tail/) had this config
-    assert (
-        load_config(root / "experiments/tri-tail/tail-lr1e-5.toml").to_dict() == one_run.to_dict()
-    )
+    # the shipped network's run (runs/tri-tail, experiments/tri-tail/) had this config; it ran
+    # with --set threads=1, the recipe's own setting since 2026-12-25
+    shipped = load_config(root / "experiments/tri-tail/tail-lr1e-5.toml").to_dict()
+    assert {**shipped, "threads": 1} == one_run.to_dict()
     for start, end in zip(starts, ends, strict=True):
         run = load_config(root / CHAIN[start])
         assert end - start == run.episodes, CHAIN[start]
@@ -344,14 +344,14 @@ def test_more_stages_without_a_parent_or_beside_stages_is_refused(tmp_path):
 def test_the_fine_tune_control_holds_the_recipes_last_stage_settings():
     """``experiments/tri-finetune/control.toml`` folds the recipe's stages into flat keys: at the
     recipe's last episode every setting is the same but the run's own (its length, evaluation,
-    starting weights and β's origin)."""
+    torch threads, starting weights and β's origin)."""
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
     recipe = load_config(root / "train/triangulation.toml")
     last = recipe.at(recipe.episodes).to_dict()
     control = load_config(root / "experiments/tri-finetune/control.toml").to_dict()
-    own = {"episodes", "eval_every", "init_policy", "beta_origin"}
+    own = {"episodes", "eval_every", "init_policy", "beta_origin", "threads"}  # machine, not data
     assert set(last) == set(control)
     assert {k: v for k, v in control.items() if k not in own} == {
         k: v for k, v in last.items() if k not in own
