@@ -89,14 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError, FileExistsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    stop_after = args.stop_after
-    if stop_after is not None and not trainer.episode < stop_after < cfg.episodes:
+    try:
+        trainer.check_stop_after(args.stop_after)
+    except ValueError as exc:
         trainer.close()
-        print(
-            f"error: --stop-after {stop_after} must lie after the run's episode {trainer.episode} "
-            f"and before its last, episodes = {cfg.episodes}",
-            file=sys.stderr,
-        )
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     t0 = time.time()
     summary_path = Path(args.run_dir) / "train_summary.json"

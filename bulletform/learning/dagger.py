@@ -565,6 +565,15 @@ class DaggerTrainer:
         self.history.append(row)
         self._keep()
 
+    def check_stop_after(self, stop_after: int | None) -> None:
+        """``ValueError`` unless ``stop_after`` is None or lies after the run's episode and
+        before its last."""
+        if stop_after is not None and not self.episode < stop_after < self.cfg.episodes:
+            raise ValueError(
+                f"--stop-after {stop_after} must lie after the run's episode {self.episode} "
+                f"and before its last, episodes = {self.cfg.episodes}"
+            )
+
     def train(self, on_checkpoint=None, stop_after: int | None = None) -> dict:
         """Run DAgger episodes until ``cfg.episodes`` (or SIGINT / SIGTERM, after the episode in
         hand); ``on_checkpoint(episode)``, if given, is called after every checkpoint.
@@ -572,11 +581,7 @@ class DaggerTrainer:
         at the end of the round that holds it), the config unchanged, so a lever can branch
         from a copy of the run at that episode and the run itself be taken on with ``--resume``."""
         cfg = self.cfg
-        if stop_after is not None and not self.episode < stop_after < cfg.episodes:
-            raise ValueError(
-                f"stop_after = {stop_after} must lie after the run's episode {self.episode} "
-                f"and before its last, episodes = {cfg.episodes}"
-            )
+        self.check_stop_after(stop_after)
         limit = cfg.episodes if stop_after is None else stop_after
         stop = _StopFlag()
         old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
