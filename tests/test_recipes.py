@@ -341,6 +341,86 @@ def test_more_stages_without_a_parent_or_beside_stages_is_refused(tmp_path):
     assert load_config(tmp_path / "first.toml").stages == ({"start": 11},)
 
 
+def test_amend_stages_change_the_parents_stage_of_that_start_key_by_key(tmp_path):
+    write(
+        tmp_path / "base.toml",
+        "episodes = 30\n[[stages]]\nstart = 11\nlr = 1e-4\nbeta_start = 0.5\n"
+        "[[stages]]\nstart = 21\nlr = 5e-5\n",
+    )
+    write(
+        tmp_path / "lever.toml",
+        'extends = "base.toml"\n[[amend_stages]]\nstart = 11\nlr = 2e-4\n'
+        "[[amend_stages]]\nstart = 21\nbatch_size = 32\n",
+    )
+    values = read_recipe(tmp_path / "lever.toml")
+    assert values["stages"] == [
+        {"start": 11, "lr": 2e-4, "beta_start": 0.5},  # lr changed, beta_start kept
+        {"start": 21, "lr": 5e-5, "batch_size": 32},  # a key added
+    ]
+    assert "amend_stages" not in values
+    # the parent is read as it stands
+    assert read_recipe(tmp_path / "base.toml")["stages"][0]["lr"] == 1e-4
+    cfg = load_config(tmp_path / "lever.toml")
+    assert (cfg.at(10).lr, cfg.at(11).lr, cfg.at(21).lr) == (1e-4, 2e-4, 5e-5)
+    assert (cfg.at(20).batch_size, cfg.at(21).batch_size) == (16, 32)
+    # amended, then appended
+    write(
+        tmp_path / "both.toml",
+        'extends = "base.toml"\nepisodes = 40\n[[amend_stages]]\nstart = 21\nlr = 1e-5\n'
+        "[[more_stages]]\nstart = 31\nlr = 1e-6\n",
+    )
+    stages = read_recipe(tmp_path / "both.toml")["stages"]
+    assert [(s["start"], s["lr"]) for s in stages] == [(11, 1e-4), (21, 1e-5), (31, 1e-6)]
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("[[amend_stages]]\nstart = 15\nlr = 1e-5\n", r"no stage with start = 15 \(its stages start at: 11, 21\)"),
+        ("[[amend_stages]]\nlr = 1e-5\n", "table 1: needs start"),
+        ("[[amend_stages]]\nstart = 11\n", r"table 1 \(start = 11\) changes no key"),
+        ("[[amend_stages]]\nstart = 11\nlr = 1\n[[amend_stages]]\nstart = 11\nlr = 2\n", "start = 11 amended twice"),
+        ("amend_stages = 3\n", r"expected \[\[amend_stages\]\] tables"),
+        ("[[stages]]\nstart = 5\n[[amend_stages]]\nstart = 11\nlr = 1\n", "not both"),
+    ],
+)  # fmt: skip
+def test_bad_amend_stages_are_refused_naming_the_table(tmp_path, text, message):
+    write(
+        tmp_path / "base.toml",
+        "episodes = 30\n[[stages]]\nstart = 11\nlr = 1e-4\n[[stages]]\nstart = 21\nlr = 5e-5\n",
+    )
+    write(tmp_path / "lever.toml", 'extends = "base.toml"\n' + text)
+    with pytest.raises(ValueError, match=message):
+        read_recipe(tmp_path / "lever.toml")
+    write(tmp_path / "orphan.toml", "episodes = 30\n[[amend_stages]]\nstart = 11\nlr = 1\n")
+    with pytest.raises(ValueError, match="name one with extends"):
+        read_recipe(tmp_path / "orphan.toml")
+    # a key no stage may change is refused by the config, naming the stage
+    write(tmp_path / "key.toml", 'extends = "base.toml"\n[[amend_stages]]\nstart = 21\nseed = 3\n')
+    with pytest.raises(ValueError, match="stage 2: key.s. seed cannot change"):
+        load_config(tmp_path / "key.toml")
+
+
+def test_the_tail_sizes_lever_is_the_recipe_but_for_its_last_stages_team_sizes():
+    """``experiments/tri-tail-sizes/tail-sizes.toml`` amends the recipe's seventh stage only: it
+    draws sizes 4-20 from episode 561 on, and every other setting is the recipe's."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    recipe = load_config(root / "train/triangulation.toml")
+    lever = load_config(root / "experiments/tri-tail-sizes/tail-sizes.toml")
+    assert lever.stages[:-1] == recipe.stages[:-1]
+    assert lever.stages[-1] == {
+        **recipe.stages[-1],
+        "team_sizes": (4, 5, 5, 6, 7, 8, 9, 12, 16, 20),
+    }
+    assert 12 not in recipe.at(590).team_sizes and 16 in lever.at(561).team_sizes
+    a, b = recipe.at(590).to_dict(), lever.at(590).to_dict()
+    assert {k: v for k, v in a.items() if k != "team_sizes"} == {
+        k: v for k, v in b.items() if k != "team_sizes"
+    }
+
+
 def test_the_fine_tune_control_holds_the_recipes_last_stage_settings():
     """``experiments/tri-finetune/control.toml`` folds the recipe's stages into flat keys: at the
     recipe's last episode every setting is the same but the run's own (its length, evaluation,
@@ -360,7 +440,7 @@ def test_the_fine_tune_control_holds_the_recipes_last_stage_settings():
 
 
 def test_the_last_stage_beta_0_lever_is_the_recipe_but_for_its_last_stages_beta():
-    """``experiments/tri-beta0-last/beta0.toml`` restates the recipe's stages whole: every stage
+    """``experiments/tri-beta0-last/beta0.toml`` amends the recipe's last stage: every stage
     equals ``train/triangulation.toml``'s, and the last adds only ``beta_start = 0``, so from
     episode 561 on no robot follows its teacher (β = 0) and every other setting is the recipe's."""
     from pathlib import Path
