@@ -638,36 +638,6 @@ def test_gnn_aggregation_mean_trains_a_policy_that_averages_its_neighbours(tmp_p
 
 
 @pytest.mark.slow
-def test_collect_threads_drive_collection_and_evaluation_and_threads_the_updates(
-    tmp_path, monkeypatch
-):
-    """With ``collect_threads = 1, threads = 2`` every episode is collected and evaluated with one
-    torch thread and updated with two; 0 (the default) collects with ``threads``."""
-    seen: dict[str, set] = {"collect": set(), "update": set(), "_evaluate": set()}
-    for name in seen:
-        original = getattr(DaggerTrainer, name)
-
-        def spy(self, *args, _name=name, _original=original, **kwargs):
-            seen[_name].add(torch.get_num_threads())
-            return _original(self, *args, **kwargs)
-
-        monkeypatch.setattr(DaggerTrainer, name, spy)
-    before = torch.get_num_threads()
-    try:
-        sets = ["episodes=2", "threads=2", "eval_every=2", "eval_trials=1", "eval_duration_s=0.5"]
-        train(load_config(SMOKE, [*sets, "collect_threads=1"]), tmp_path / "a")
-        assert seen == {"collect": {1}, "update": {2}, "_evaluate": {1}}
-        assert torch.get_num_threads() == 2  # the learner's setting once the run is done
-        seen.update(collect=set(), update=set(), _evaluate=set())
-        train(load_config(SMOKE, sets), tmp_path / "b")
-        assert seen == {"collect": {2}, "update": {2}, "_evaluate": {2}}
-    finally:
-        torch.set_num_threads(before)
-    with pytest.raises(ValueError, match="collect_threads"):
-        load_config(SMOKE, ["collect_threads=-1"])
-
-
-@pytest.mark.slow
 def test_in_training_hold_evaluation_matches_a_direct_hold_trial(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 

@@ -101,11 +101,7 @@ class TrainConfig:
     seed: int = 0
     """seeds the starts, the beta coin flips, the mini-batches and the initial weights"""
     threads: int = 2
-    """torch CPU threads (the learner's updates)"""
-    collect_threads: int = 0
-    """torch CPU threads while this process collects episodes and runs its evaluations (the
-    learner's forward passes between ray casts); 0 = ``threads``. On a 2-core machine 1 with
-    ``threads = 2`` keeps torch's second thread off the cores the ray casts use"""
+    """torch CPU threads"""
     bf16: bool = False
     """bfloat16 autocast for the CNN in training and in the learner's rollouts: faster only on a
     CPU with AMX/AVX-512 bf16 units (others emulate it, several times slower than fp32)"""
@@ -269,7 +265,6 @@ class TrainConfig:
             "aux_loss_weight": self.aux_loss_weight >= 0,
             "updates_per_episode": self.updates_per_episode >= 0,
             "threads": self.threads >= 1,
-            "collect_threads": self.collect_threads >= 0,
             "eval_every": self.eval_every >= 0,
             "eval_trials": self.eval_trials >= 0,
             "eval_duration_s": self.eval_duration_s > 0,

@@ -241,7 +241,6 @@ class DaggerTrainer:
             allowed = {
                 "episodes",
                 "threads",
-                "collect_threads",
                 "eval_every",
                 "eval_trials",
                 "eval_handover_s",
@@ -481,14 +480,6 @@ class DaggerTrainer:
         return float(np.mean(losses)) if losses else float("nan")
 
     def evaluate(self, episode: int) -> dict:
-        """The in-training evaluation (``eval/*`` tags), with ``collect_threads`` torch threads."""
-        torch.set_num_threads(self.cfg.collect_threads or self.cfg.threads)
-        try:
-            return self._evaluate(episode)
-        finally:
-            torch.set_num_threads(self.cfg.threads)
-
-    def _evaluate(self, episode: int) -> dict:
         cfg = self.cfg
         policy = Policy(  # the fused fp32 path that `evaluate` runs (a copy: training goes on)
             self.model.eval(), {"task": cfg.task, "env_kwargs": self.env_kwargs}, fast=True
@@ -602,14 +593,12 @@ class DaggerTrainer:
                 episodes = list(range(first, min(first + cfg.episodes_per_round, cfg.episodes + 1)))
                 self._next_data_set(first)
                 tc = time.time()
-                torch.set_num_threads(cfg.collect_threads or cfg.threads)
                 if cfg.episodes_per_round == 1 and not (cfg.workers or cfg.collect_ahead):
                     rng = np.random.default_rng([cfg.seed, first])
                     torch.manual_seed(episode_seed(cfg.seed, first))
                     done = [(self.collect(first, rng), rng)]
                 else:
                     done = self.collect_round(episodes)
-                torch.set_num_threads(cfg.threads)
                 collect_s = (time.time() - tc) / len(episodes)  # a round's time, shared
                 if cfg.collect_ahead:  # the next round is collected during these updates
                     nxt = episodes[-1] + 1
