@@ -260,10 +260,10 @@ def test_the_default_networks_one_run_recipe_is_its_six_run_lineage_and_a_tail()
     same = lambda d: {k: v for k, v in d.items() if k != "lr" and k not in PER_RUN}  # noqa: E731
     assert same(tail) == same(last)
     assert one_run.episodes - TAIL + 1 == 30
-    # the shipped network's run (runs/tri-tail, experiments/tri-tail/) had this config; it ran
-    # with --set threads=1, the recipe's own setting since 2026-12-25
+    # the shipped network's run (runs/tri-tail, experiments/tri-tail/) had this config (it ran
+    # with --set threads=1; torch's threads are the machine's, not the recipe's)
     shipped = load_config(root / "experiments/tri-tail/tail-lr1e-5.toml").to_dict()
-    assert {**shipped, "threads": 1} == one_run.to_dict()
+    assert {**shipped, "threads": 1} == {**one_run.to_dict(), "threads": 1}
     for start, end in zip(starts, ends, strict=True):
         run = load_config(root / CHAIN[start])
         assert end - start == run.episodes, CHAIN[start]
