@@ -9,13 +9,7 @@
 set -euo pipefail
 out=${1:?usage: measure.sh OUT_DIR}
 mkdir -p "$out"
-common=(--set eval_trials=0 --set average_kept=0 --set keep_every=0)
-run() {  # name config episodes extra-sets...
-  local name=$1 config=$2 episodes=$3; shift 3
-  /usr/bin/time -f "$name wall %e s, peak RSS %M kB" python -m bulletform train --config "$config" \
-    --run-dir "$out/$name" --set episodes="$episodes" "${common[@]}" "$@" > "$out/$name.log" 2>&1
-  tail -1 "$out/$name.log"
-}
+source "$(dirname "$0")/timed_run.sh"  # run NAME CONFIG EPISODES [--set ...]
 run A-default experiments/tri-finetune/control.toml 4 --set threads=2
 run A-ahead experiments/tri-finetune/control.toml 4 --set threads=1 --set collect_ahead=true
 B=(--set init_policy=triangulation-paper --set beta_start=0.35)
