@@ -458,3 +458,19 @@ def test_the_last_stage_beta_0_lever_is_the_recipe_but_for_its_last_stages_beta(
     assert {k: v for k, v in a.items() if k not in own} == {
         k: v for k, v in b.items() if k not in own
     }
+
+
+def test_the_thread_timings_stage_2_config_holds_the_recipes_stage_2_settings():
+    """``experiments/collect-threads/stage2.toml`` folds the recipe's second stage into flat keys:
+    every setting equals the recipe's at episode 301 but the run's own (length, evaluation,
+    kept networks, torch threads, starting weights and β's origin)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    stage = load_config(root / "train/triangulation.toml").at(301).to_dict()
+    flat = load_config(root / "experiments/collect-threads/stage2.toml").to_dict()
+    own = {"episodes", "threads", "eval_every", "eval_other_num_robots", "keep_every"}
+    own |= {"average_kept", "init_policy", "beta_origin"}
+    assert {k: v for k, v in flat.items() if k not in own} == {
+        k: v for k, v in stage.items() if k not in own
+    }
